@@ -165,7 +165,8 @@ def run(args: argparse.Namespace) -> int:
 
             lsl = LslPublisher(
                 subject=subject,
-                devices={s: (d.identity.device_id, float(args.rate)) for s, d in devices.items()},
+                devices={d["segment"]: (d["id"], float(args.rate)) for d in writer.meta["devices"]},
+                masters=masters,  # a master's sensors: one stream each, the master's clock
                 t0_mono_ns=writer.t0_mono_ns,
                 time_scale=writer.time_scale,
                 angles=view is not None,
@@ -175,6 +176,8 @@ def run(args: argparse.Namespace) -> int:
             if view is not None:
                 view.on_estimates = lsl.estimates
             lsl.start()
+            writer.meta["lsl_outlets"] = lsl.description()  # stream ids, LSL clock offset
+            writer.save()
         if inlets is not None:
             inlets.writer = writer
             inlets.start()
@@ -202,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
         if lsl is not None and args.calibrate:
             from app.lsl.outlets import LslGuideMarkers
 
-            panel.append(LslGuideMarkers(lsl, writer.t_s))
+            panel.append(LslGuideMarkers(lsl))
         for dev in devices.values():
             dev.start()
         stopped_in_calibration = False

@@ -7,11 +7,25 @@ they are imported only when an LSL option is used, so the rest of armtrack works
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from typing import Any
 
 from app.errors import UserError
 
-__all__ = ["require_pylsl", "require_pyxdf"]
+__all__ = ["lsl_minus_monotonic", "require_pylsl", "require_pyxdf"]
+
+
+def lsl_minus_monotonic(local_clock: Callable[[], float], tries: int = 5) -> float:
+    """``local_clock() − time.monotonic()`` (s), from the narrowest of ``tries`` brackets of
+    monotonic readings around one local_clock() (a preemption inside one does not count)."""
+    best = (float("inf"), 0.0)
+    for _ in range(tries):
+        a = time.monotonic()
+        lsl = local_clock()
+        b = time.monotonic()
+        best = min(best, (b - a, lsl - (a + b) / 2))
+    return best[1]
 
 
 def require_pylsl() -> Any:

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from app.errors import UserError
-from app.lsl import require_pylsl
+from app.lsl import lsl_minus_monotonic, require_pylsl
 from app.recording.rawlog import RawLog
 
 __all__ = ["LSL_FORMAT", "RESOLVE_S", "LslInletRecorder", "stream_labels"]
@@ -119,7 +119,7 @@ class LslInletRecorder:
         if self._found is None:
             self.resolve()
         found = self._found or {}
-        offset = lsl.local_clock() - time.monotonic()
+        offset = lsl_minus_monotonic(lsl.local_clock)
         taken = {p.stem for p in self.writer.folder.iterdir()}
         entries = self.writer.meta.setdefault("lsl_streams", [])
         for info in found.values():

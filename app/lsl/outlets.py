@@ -1,18 +1,20 @@
 """``armtrack record --lsl``: LSL outlets fed beside the recording, never in its way.
 
-Per device one stream: type ``IMU``, name ``armtrack <segment>``, source id
-``armtrack/<subject>/<segment>/<device id>`` (stable across runs, so LabRecorder and inlets
-find it again after a restart), 9 float32 channels acc x/y/z (m/s²), gyr x/y/z (rad/s), mag
-x/y/z (a.u.) with labels, units and types in ``desc()/channels``, nominal rate = the device's.
-A marker stream ``armtrack markers`` (one string channel, irregular rate) carries trial and
-calibration-step starts and ends; with the live view, ``armtrack angles`` (5 float32 channels:
-adduction, flexion, carrying, pronation, elevation in degrees, from the constrained live
-estimate) follows it.
+Per segment one stream (each sensor behind a bus master too): type ``IMU``, name
+``armtrack <segment>``, source id ``armtrack/<subject>/<segment>/<device id>`` (the sensor's
+id; stable across runs, so LabRecorder and inlets find it again after a restart), 9 float32
+channels acc x/y/z (m/s²), gyr x/y/z (rad/s), mag x/y/z (a.u.) with labels, units and types in
+``desc()/channels``, nominal rate = the device's. A marker stream ``armtrack markers`` (one
+string channel, irregular rate) carries trial and calibration-step starts and ends
+(``LslGuideMarkers``) and device events; with the live view, ``armtrack angles`` (5 float32
+channels: adduction, flexion, carrying, pronation, elevation in degrees, from the constrained
+live estimate) follows it.
 
 Time stamps: every sample is stamped on the LSL clock (``pylsl.local_clock()``) through the
 session's clock model: the device times (SampleTimeFine, HID timestamp, else counter / rate)
 and receive times of each device go through a causal clock model
-(``devices.timesync.CausalClock``, as the live view), which gives each sample's host time;
+(``devices.timesync.CausalClock``, as the live view), which gives each sample's host time (one
+model per device read: a master's sensors share its clock, so a frame gets one stamp);
 that is converted to the LSL clock with the offset between ``local_clock()`` and
 ``time.monotonic()`` measured at start. Not the time the chunk arrived.
 
@@ -27,6 +29,7 @@ fails is recreated (``restart``) and the error counted; the recording goes on.
 from __future__ import annotations
 
 import collections
+import contextlib
 import threading
 import time
 from collections.abc import Callable
@@ -35,7 +38,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from app.lsl import require_pylsl
+from app.lsl import lsl_minus_monotonic, require_pylsl
 from app.recording.tap import TeeDevice
 from devices.base import Batch, Device
 from devices.timesync import CausalClock, receive_times
@@ -60,6 +63,7 @@ IMU_CHANNELS: tuple[tuple[str, str, str], ...] = tuple(
 )
 ANGLE_CHANNELS = ("adduction", "flexion", "carrying", "pronation", "elevation")
 WORK_EVERY_S = 0.01
+LINGER_S = 0.5  # at the end, for inlets to receive the last chunks before the outlets go
 
 
 def imu_source_id(subject: str, segment: str, device_id: str) -> str:
@@ -77,20 +81,33 @@ def _channels(info: Any, names: list[tuple[str, str, str]]) -> None:
 
 
 class _Stream:
-    """One device's outlet and its clock model."""
+    """One segment's outlet."""
 
     def __init__(self, segment: str, device_id: str, rate_hz: float, source_id: str) -> None:
         self.segment, self.device_id, self.rate_hz = segment, device_id, float(rate_hz)
         self.source_id = source_id
-        self.clock = CausalClock()
         self.outlet: Any = None
         self.pushed = 0
+
+
+class _Source:
+    """One device the recorder reads (a sensor, or a bus master with its sensors) and its
+    clock model: ``buses`` maps the bus id of each sensor behind a master to its segment
+    (None: a device of its own, whose one decoded bus id is its segment's)."""
+
+    def __init__(self, segments: dict[int | None, str], rate_hz: float) -> None:
+        self.buses = segments
+        self.rate_hz = float(rate_hz)
+        self.clock = CausalClock()  # a master's sensors share its clock: one model for all
 
 
 class LslPublisher:
     """The LSL outlets of one recording (see the module docstring).
 
-    ``devices``: segment -> (device id, rate Hz); ``t0_mono_ns``, ``time_scale``: the session
+    ``devices``: segment -> (device id, rate Hz), one IMU stream each; ``masters``: the devices
+    that are bus masters, by the name the recorder reads them under (``master-N``) -> their
+    segments -> bus id (those segments' device ids are their sensors'); ``t0_mono_ns``,
+    ``time_scale``: the session
     clock (session s = (monotonic ns − t0) / 1e9 × time_scale); ``angles``: also publish
     ``armtrack angles``; ``warn``: one line for a failure (the recording goes on).
     """
@@ -101,6 +118,7 @@ class LslPublisher:
         subject: str,
         devices: dict[str, tuple[str, float]],
         t0_mono_ns: int,
+        masters: dict[str, dict[str, int]] | None = None,
         time_scale: float = 1.0,
         angles: bool = False,
         max_pending: int = 2000,
@@ -119,8 +137,19 @@ class LslPublisher:
             seg: _Stream(seg, dev_id, rate, imu_source_id(subject, seg, dev_id))
             for seg, (dev_id, rate) in devices.items()
         }
+        behind = {seg for segs in (masters or {}).values() for seg in segs}
+        self.sources = {
+            seg: _Source({None: seg}, rate)
+            for seg, (_id, rate) in devices.items()
+            if seg not in behind
+        }
+        for key, segs in (masters or {}).items():
+            rate = max(devices[seg][1] for seg in segs)
+            self.sources[key] = _Source({bus: seg for seg, bus in segs.items()}, rate)
         self.markers: Any = None
         self.angles: Any = None
+        self._marker_id = f"armtrack/{subject}/markers"
+        self._angles_id = f"armtrack/{subject}/angles"
         self._queue: collections.deque = collections.deque()
         self._pending = 0
         self._lock = threading.Lock()
@@ -130,6 +159,7 @@ class LslPublisher:
         self.push_errors = 0
         self.restarts = 0
         self.markers_sent: list[str] = []
+        self.angles_sent = 0
         self.lsl_offset_s = 0.0
 
     # ------------------------------------------------------------ outlets
@@ -152,7 +182,7 @@ class LslPublisher:
             1,
             lsl.IRREGULAR_RATE,
             lsl.cf_string,
-            f"armtrack/{self.subject}/markers",
+            self._marker_id,
         )
         self.markers = lsl.StreamOutlet(info, 0, self.max_buffered_s)
         if self.want_angles:
@@ -162,7 +192,7 @@ class LslPublisher:
                 len(ANGLE_CHANNELS),
                 lsl.IRREGULAR_RATE,
                 lsl.cf_float32,
-                f"armtrack/{self.subject}/angles",
+                self._angles_id,
             )
             _channels(info, [(a, "deg", "Angle") for a in ANGLE_CHANNELS])
             self.angles = lsl.StreamOutlet(info, 0, self.max_buffered_s)
@@ -188,23 +218,24 @@ class LslPublisher:
         return ((time.monotonic() if mono_s is None else mono_s) - self.t0_mono_s) * self.time_scale
 
     # ------------------------------------------------------------ recorder side (hot path)
-    def tee(self, segment: str, device: Device) -> TeeDevice:
-        """``device`` wrapped so that each read is also handed to LSL (bytes untouched)."""
-        return TeeDevice(device, lambda batches: self.feed(segment, batches))
+    def tee(self, key: str, device: Device) -> TeeDevice:
+        """``device`` (read under ``key``: its segment, or ``master-N``) wrapped so that each
+        read is also handed to LSL (bytes untouched)."""
+        return TeeDevice(device, lambda batches: self.feed(key, batches))
 
-    def feed(self, segment: str, batches: list[Batch]) -> None:
-        """One read's batches: queued, or left out of LSL when ``max_pending`` reads wait.
-        Never raises, never waits."""
+    def feed(self, key: str, batches: list[Batch]) -> None:
+        """One read's batches of the device read under ``key``: queued, or left out of LSL
+        when ``max_pending`` reads wait. Never raises, never waits."""
         try:
             dec = batches[-1].samples if batches else None
-            if dec is None or segment not in self.streams:
+            if dec is None or key not in self.sources:
                 return
             if self._pending >= self.max_pending:
                 self.dropped_reads += 1
                 return
             ends = [b.offset + len(b.data) for b in batches]
             times = [b.t_host_ns for b in batches]
-            self._queue.append(("data", segment, dec, ends, times))
+            self._queue.append(("data", key, dec, ends, times))
             self._pending += 1
         except Exception:  # LSL must never disturb the recording
             self.dropped_reads += 1
@@ -230,18 +261,41 @@ class LslPublisher:
 
     # ------------------------------------------------------------ life cycle
     def start(self) -> None:
-        self.lsl_offset_s = self.lsl.local_clock() - time.monotonic()
+        self.lsl_offset_s = lsl_minus_monotonic(self.lsl.local_clock)
         self._open_outlets()
         self._thread = threading.Thread(target=self._run, name="lsl-outlets", daemon=True)
         self._thread.start()
 
-    def close(self, timeout_s: float = 5.0) -> None:
-        """Push what is queued, then close the outlets."""
+    def close(self, timeout_s: float = 5.0, linger_s: float = LINGER_S) -> None:
+        """Push what is queued, give connected inlets (LabRecorder) ``linger_s`` to take in
+        the last chunks (an outlet that goes away drops what it has not sent yet), then close
+        the outlets. Called after the recording has ended: it waits for nothing of it."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout_s)
         with self._lock:
+            outlets = [st.outlet for st in self.streams.values()] + [self.markers, self.angles]
+            with contextlib.suppress(Exception):
+                if any(o is not None and o.have_consumers() for o in outlets):
+                    time.sleep(linger_s)
             self._close_outlets()
+
+    def description(self) -> dict[str, Any]:
+        """What is published, for session.json (``"lsl_outlets"``): every stream's name, type
+        and source id, and ``lsl_minus_monotonic_s`` (LSL time = session s / time_scale +
+        t0_mono_ns / 1e9 + lsl_minus_monotonic_s)."""
+        streams = [
+            {"name": f"armtrack {st.segment}", "type": "IMU", "source_id": st.source_id}
+            for st in self.streams.values()
+        ]
+        streams.append(
+            {"name": "armtrack markers", "type": "Markers", "source_id": self._marker_id}
+        )
+        if self.want_angles:
+            streams.append(
+                {"name": "armtrack angles", "type": "Angles", "source_id": self._angles_id}
+            )
+        return {"lsl_minus_monotonic_s": self.lsl_offset_s, "streams": streams}
 
     def summary(self) -> str:
         pushed = ", ".join(f"{s.segment} {s.pushed}" for s in self.streams.values())
@@ -249,7 +303,9 @@ class LslPublisher:
         err = ""
         if self.push_errors:
             err = f"; {self.push_errors} push errors, {self.restarts} restarts"
-        return f"lsl: samples sent: {pushed}; markers {len(self.markers_sent)}{extra}{err}"
+        angles = f"; angles {self.angles_sent}" if self.want_angles else ""
+        sent = f"{pushed}; markers {len(self.markers_sent)}{angles}"
+        return f"lsl: samples sent: {sent}{extra}{err}"
 
     # ------------------------------------------------------------ worker
     def _run(self) -> None:
@@ -290,38 +346,61 @@ class LslPublisher:
             _, t, vals = item
             if self.angles is not None:
                 self.angles.push_chunk(vals, self.lsl_time(t).tolist())
+                self.angles_sent += len(vals)
             return
-        _, seg, dec, ends, times = item
-        st = self.streams[seg]
-        for smp in dec.devices.values():
-            out = _stamped(st, smp, ends, times, self.t0_mono_s, self.time_scale)
-            if out is None or st.outlet is None:
+        _, key, dec, ends, times = item
+        src = self.sources[key]
+        if not dec.devices:
+            return
+        if None in src.buses:  # a device of its own: its (one) bus id
+            rows = {src.buses[None]: dec.devices[min(dec.devices)]}
+        else:
+            rows = {seg: dec.devices[b] for b, seg in src.buses.items() if b in dec.devices}
+        for seg, (t_session, values) in _stamped(
+            src, rows, ends, times, self.t0_mono_s, self.time_scale
+        ).items():
+            st = self.streams[seg]
+            if st.outlet is None:
                 continue
-            t_session, values = out
             st.outlet.push_chunk(values, self.lsl_time(t_session).tolist())
             st.pushed += len(values)
 
 
-def _stamped(st: _Stream, smp: Any, ends: list[int], times: list[int], t0_s: float, scale: float):
-    """(session s from the clock model, (N, 9) float32) of one read's inertial samples."""
-    if not len(smp):
-        return None
-    acc, gyr = np.asarray(smp.acc, float), np.asarray(smp.gyr, float)
-    ok = (np.asarray(smp.mid) == MID.MTData2) & np.isfinite(acc).all(1) & np.isfinite(gyr).all(1)
-    if not ok.any():
-        return None
-    off = np.asarray(smp.offset, dtype=np.int64)
+def _stamped(
+    src: _Source, rows: dict[str, Any], ends: list[int], times: list[int], t0_s: float, scale: float
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """segment -> (session s from the clock model, (N, 9) float32) of one read's inertial
+    samples. The frames of one read (those of the first segment: behind a master every frame
+    holds every sensor, at one byte offset) go through the device's clock model once, with
+    their device time (SampleTimeFine, else counter / rate: a master's shared sample counter)
+    and receive time; each segment then takes the times of its frames that hold acc and gyr."""
+    ref = next(iter(rows.values()), None)
+    if ref is None or not len(ref):
+        return {}
+    mid = np.asarray(ref.mid)
+    data = (mid == MID.MTData2) | (mid == MID.MTData)
+    off = np.asarray(ref.offset, dtype=np.int64)
+    dev_t = np.asarray(ref.time_s, dtype=float)
+    if not np.isfinite(dev_t[data]).all():
+        dev_t = np.asarray(ref.packet_counter, dtype=float) / src.rate_hz
+    data &= np.isfinite(dev_t)
+    if not data.any():
+        return {}
     frame_end = np.append(off[1:], ends[-1])
     recv = receive_times(frame_end, np.asarray(ends, np.int64), np.asarray(times, float) / 1e9)
     recv = np.where(np.isfinite(recv), recv, times[-1] / 1e9)
-    recv_session = (recv - t0_s) * scale
-    dev_t = np.asarray(smp.time_s, dtype=float)
-    if not np.isfinite(dev_t[ok]).all():
-        dev_t = np.asarray(smp.packet_counter, dtype=float) / st.rate_hz
-    t = st.clock.update(dev_t[ok], recv_session[ok])
-    mag = np.asarray(smp.mag, float)[ok]
-    values = np.column_stack([acc[ok], gyr[ok], np.nan_to_num(mag, nan=np.nan)])
-    return t, values.astype(np.float32)
+    t_frame = src.clock.update(dev_t[data], (recv[data] - t0_s) * scale)
+    off_frame = off[data]
+    out = {}
+    for seg, smp in rows.items():
+        acc, gyr = np.asarray(smp.acc, float), np.asarray(smp.gyr, float)
+        i = np.searchsorted(off_frame, np.asarray(smp.offset, dtype=np.int64))
+        i = np.minimum(i, off_frame.size - 1)
+        ok = (off_frame[i] == smp.offset) & np.isfinite(acc).all(1) & np.isfinite(gyr).all(1)
+        if ok.any():
+            values = np.column_stack([acc[ok], gyr[ok], np.asarray(smp.mag, float)[ok]])
+            out[seg] = (t_frame[i[ok]], values.astype(np.float32))
+    return out
 
 
 def _elevation_deg(upper_quat_wxyz: np.ndarray) -> np.ndarray:
@@ -332,17 +411,32 @@ def _elevation_deg(upper_quat_wxyz: np.ndarray) -> np.ndarray:
 
 
 class LslGuideMarkers:
-    """Guide listener: the guided calibration's step starts (``go``) and ends (``complete``,
-    ``accepted``, ``skipped``, ``redo``, ``withdrawn``, ``finished``, ``quit``) as markers."""
+    """Guide listener: the guided calibration as markers, on the guide's clock (session s).
+
+    What the guide says when it says it: ``calibration STEP go`` (the movement starts),
+    ``complete``, ``accepted``, ``skipped``, ``redo``, ``withdrawn`` (STEP: the earlier
+    accepted step that no longer counts), and ``calibration finished`` / ``quit``, each stamped
+    at the guide time ``now`` of the event. And for every accepted step the step as the session
+    stores it (its calibration trial in session.json): ``calibration STEP start`` at the
+    step's ``start_s`` (the still phase before "go") and ``calibration STEP end`` at its
+    ``end_s``. Those two are pushed when the step is accepted, so their stamps lie a few
+    seconds before their arrival (LSL carries the stamp; an XDF import sorts by it)."""
 
     KINDS = ("go", "complete", "accepted", "skipped", "redo", "withdrawn", "finished", "quit")
 
-    def __init__(self, publisher: LslPublisher, clock: Callable[[], float]) -> None:
+    def __init__(self, publisher: LslPublisher) -> None:
         self.publisher = publisher
-        self.clock = clock
 
     def on_events(self, events: list[Any], guide: Any, now: float) -> None:
         for ev in events:
-            if ev.kind in self.KINDS:
-                step = f" {ev.step}" if ev.step else ""
-                self.publisher.marker(f"calibration{step} {ev.kind}", self.clock())
+            if ev.kind not in self.KINDS:
+                continue
+            step = ev.data.get("withdrawn") if ev.kind == "withdrawn" else ev.step
+            name = f" {step}" if step else ""
+            self.publisher.marker(f"calibration{name} {ev.kind}", now)
+            if ev.kind == "accepted":
+                out = next((o for o in guide.outcomes if o.step.key == ev.step), None)
+                if out is not None and out.start_time is not None and out.end_time is not None:
+                    # rounded as the session stores them (app.calibration.session.SessionMarker)
+                    self.publisher.marker(f"calibration {ev.step} start", round(out.start_time, 6))
+                    self.publisher.marker(f"calibration {ev.step} end", round(out.end_time, 6))

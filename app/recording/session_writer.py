@@ -301,10 +301,12 @@ class SessionWriter:
         master's log name, on each of its segments."""
         with self._lock:
             t_s = self.t_s()
-            for d in self._entries(segment):
+            entries = self._entries(segment)
+            for d in entries:
                 d["events"].append({"type": kind, "t_s": t_s, **info})
             self.save()
-        self._tell(f"device {segment} {kind}", t_s)
+        for d in entries:  # listeners hear it per segment (a master's: each of its sensors')
+            self._tell(f"device {d['segment']} {kind}", t_s)
 
     def _tell(self, text: str, t_s: float) -> None:
         for fn in self.listeners:

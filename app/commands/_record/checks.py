@@ -31,11 +31,6 @@ def check_masters(args: argparse.Namespace, view: bool) -> None:
         raise UserError("--sim-master needs --sim (it simulates upper and forearm on one master)")
     if not groups:
         return
-    if getattr(args, "lsl", False):
-        raise UserError(
-            "--lsl does not publish sensors behind an Xbus Master yet; record without it "
-            "(or with --lsl-in only)"
-        )
     behind = {seg for _port, segs in groups.values() for seg in segs}
     roles = sync_roles(args)
     if behind & set(roles):
