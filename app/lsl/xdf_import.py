@@ -20,7 +20,10 @@ recorded session. Other streams of the file stay in the copy, untouched.
 from __future__ import annotations
 
 import datetime as _dt
+import logging
 import shutil
+import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -45,48 +48,97 @@ def _first(d: dict, key: str, default: Any = None) -> Any:
     return default if v is None else v
 
 
-def read_xdf(path: Path) -> tuple[list[dict], dict]:
-    """pyxdf.load_xdf with armtrack's settings; UserError (one line) for a file it cannot read."""
+class _Collect(logging.Handler):
+    """pyxdf's error messages (corruption it skipped over) while one file loads."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = record.getMessage()
+        if record.levelno >= logging.ERROR or "zero-length chunk" in text:
+            self.messages.append(text)
+
+
+def read_xdf(path: Path, problems: list[str] | None = None) -> tuple[list[dict], dict]:
+    """pyxdf.load_xdf with armtrack's settings; UserError (one line) for a file it cannot read.
+    ``problems`` gets what pyxdf skipped over (corrupt chunks) in a file it could read."""
     pyxdf = require_pyxdf()
+    log = logging.getLogger("pyxdf")
+    collect = _Collect()
+    log.addHandler(collect)
     try:
         return pyxdf.load_xdf(str(path), synchronize_clocks=True, dejitter_timestamps=False)
-    except (OSError, ValueError, EOFError, KeyError, IndexError) as exc:
-        raise UserError(f"{path}: not a readable XDF file ({type(exc).__name__}: {exc})") from None
+    except Exception as exc:  # any error of the parser on a bad file (struct, XML, values...)
+        why = str(exc).splitlines()[0] if str(exc) else "no detail"
+        raise UserError(f"{path}: not a readable XDF file ({type(exc).__name__}: {why})") from None
+    finally:
+        log.removeHandler(collect)
+        if problems is not None:
+            problems.extend(collect.messages)
 
 
-def _imu_streams(streams: list[dict]) -> dict[str, dict]:
+def _imu_streams(streams: list[dict], path: Path) -> dict[str, dict]:
+    """armtrack's IMU streams by segment; UserError for one that is not as armtrack publishes
+    it (9 numeric channels) or a segment given twice."""
     out = {}
     for s in streams:
         info = s["info"]
         name = str(_first(info, "name", ""))
         if _first(info, "type") == "IMU" and name.startswith(IMU_PREFIX):
-            if int(_first(info, "channel_count", 0)) != 9:
-                n = _first(info, "channel_count")
-                raise UserError(f"XDF stream {name!r}: {n} channels, not 9")
-            out[name[len(IMU_PREFIX) :]] = s
+            n, fmt = _first(info, "channel_count"), _first(info, "channel_format")
+            x = np.asarray(s.get("time_series"))
+            if (
+                str(n) != "9"
+                or fmt not in ("float32", "double64")
+                or x.ndim != 2
+                or x.shape[1] != 9
+            ):
+                raise UserError(
+                    f"{path}: XDF stream {name!r} is not an armtrack IMU stream "
+                    f"({n} {fmt} channels; armtrack publishes 9 float32)"
+                )
+            seg = name[len(IMU_PREFIX) :]
+            if seg in out:
+                raise UserError(f"{path}: two XDF streams named {name!r}; keep one per segment")
+            out[seg] = s
     return out
 
 
+def _marker_streams(streams: list[dict]) -> list[dict]:
+    return [s for s in streams if _first(s["info"], "name") == "armtrack markers"]
+
+
 def _markers(streams: list[dict]) -> list[tuple[float, str]]:
-    for s in streams:
-        if _first(s["info"], "name") == "armtrack markers":
-            return [
-                (float(t), str(v[0]))
-                for t, v in zip(s["time_stamps"], s["time_series"], strict=False)
-            ]
+    for s in _marker_streams(streams):
+        return [
+            (float(t), str(v[0]) if len(v) else "")
+            for t, v in zip(s["time_stamps"], s["time_series"], strict=False)
+        ]
     return []
 
 
 def _trials(markers: list[tuple[float, str]], t0: float) -> list[dict[str, Any]]:
+    """The session's trials from the markers (sorted by time stamp): ``trial NAME start/end``,
+    and the calibration steps: ``calibration STEP start/end`` (each accepted step as the
+    recording session stored it; ``withdrawn`` marks the step accepted before as superseded),
+    or, in files written before those markers, ``calibration STEP go/accepted``."""
+    exact = any(t.split()[0:1] == ["calibration"] and t.endswith(" start") for _, t in markers)
+    calib = {"start": "start", "end": "end"} if exact else {"go": "start", "accepted": "end"}
     trials: list[dict[str, Any]] = []
     open_: dict[str, dict[str, Any]] = {}
+    done: dict[str, dict[str, Any]] = {}
     for t, text in sorted(markers):
         parts = text.split()
         if len(parts) == 3 and parts[0] == "trial":
             name, what = parts[1], parts[2]
             kind = "calibration" if name.startswith("calib_") else None
         elif len(parts) == 3 and parts[0] == "calibration":
-            name, what = parts[1], {"go": "start", "accepted": "end"}.get(parts[2], "")
+            if parts[2] == "withdrawn" and parts[1] in done:
+                done[parts[1]]["superseded"] = True
+                continue
+            name, what = parts[1], calib.get(parts[2], "")
             kind = "calibration"
         else:
             continue
@@ -97,20 +149,38 @@ def _trials(markers: list[tuple[float, str]], t0: float) -> list[dict[str, Any]]
             trials.append(trial)
             open_[name] = trial
         elif what == "end" and name in open_:
-            open_.pop(name)["end_s"] = round(t - t0, 6)
+            open_[name]["end_s"] = round(t - t0, 6)
+            done[name] = open_.pop(name)
     return trials
 
 
-def import_xdf(path: Path, out_root: Path, *, subject: str | None, side: str) -> Path:
-    """Make a session folder under ``out_root`` from the XDF file ``path``; returns it."""
+def _warn(text: str) -> None:
+    print(f"armtrack: warning: {text}", file=sys.stderr, flush=True)
+
+
+def import_xdf(
+    path: Path,
+    out_root: Path,
+    *,
+    subject: str | None,
+    side: str,
+    warn: Callable[[str], None] = _warn,
+) -> Path:
+    """Make a session folder under ``out_root`` from the XDF file ``path``; returns it.
+
+    A file LabRecorder did not close (an armtrack stream without its StreamFooter: the
+    recording was cut) or with corrupt chunks pyxdf skipped is imported with what it holds,
+    said in one ``warn`` line each, and the session is marked incomplete (``"complete":
+    false``, ``"import_warnings"`` in session.json)."""
     from app import __version__
     from app.recording.session_writer import make_session_folder, write_json_atomic
 
     path = Path(path)
     if not path.is_file():
         raise UserError(f"{path}: no such XDF file")
-    streams, header = read_xdf(path)
-    imus = _imu_streams(streams)
+    problems: list[str] = []
+    streams, header = read_xdf(path, problems)
+    imus = _imu_streams(streams, path)
     if not imus:
         names = ", ".join(str(_first(s["info"], "name")) for s in streams) or "none"
         raise UserError(
@@ -120,7 +190,28 @@ def import_xdf(path: Path, out_root: Path, *, subject: str | None, side: str) ->
     missing = [seg for seg in ("upper", "forearm") if seg not in imus]
     if missing:
         raise UserError(f"{path}: no armtrack stream for {', '.join(missing)}")
-    t0 = min(float(s["time_stamps"][0]) for s in imus.values() if len(s["time_stamps"]))
+    unclosed = [
+        str(_first(s["info"], "name"))
+        for s in [*imus.values(), *_marker_streams(streams)]
+        if not s.get("footer")
+    ]
+    empty = [seg for seg, s in imus.items() if not len(s["time_stamps"])]
+    if empty:
+        cut = " (the file ends before LabRecorder closed it)" if unclosed else ""
+        raise UserError(f"{path}: the armtrack stream of {', '.join(empty)} holds no samples{cut}")
+    t0 = min(float(s["time_stamps"][0]) for s in imus.values())
+    notes = []  # one line: what is wrong with the file, and what pyxdf skipped over
+    if unclosed:
+        notes.append(
+            f"{path.name} ends before LabRecorder closed {', '.join(unclosed)} (no StreamFooter:"
+            " the recording was cut or the file truncated); imported what it holds"
+        )
+    if problems:
+        where = "place" if len(problems) == 1 else "places"
+        damage = f"pyxdf skipped over {len(problems)} damaged {where} ({problems[0]})"
+        notes = [f"{notes[0]}; {damage}"] if notes else [f"{path.name}: {damage}"]
+    for note in notes:
+        warn(note)
     if subject is None:
         acq = _first(_first(imus["upper"]["info"], "desc", {}) or {}, "acquisition", {}) or {}
         subject = str(_first(acq, "subject", "") or "XDF01")
@@ -163,12 +254,14 @@ def import_xdf(path: Path, out_root: Path, *, subject: str | None, side: str) ->
             "t0_mono_ns": 0,
             "xdf_t0_s": t0,
             "ended_utc": now,
-            "complete": True,
-            "end_reason": f"imported from {path.name}",
+            "complete": not notes,
+            "end_reason": f"imported from {path.name}" + ("" if not notes else " (damaged)"),
             "trials": _trials(_markers(streams), t0),
             "devices": devices,
             "sync": None,
         }
+        if notes:
+            meta["import_warnings"] = notes
         write_json_atomic(folder / "session.json", meta)
     except OSError as exc:
         shutil.rmtree(folder, ignore_errors=True)

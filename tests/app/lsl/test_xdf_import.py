@@ -3,7 +3,8 @@ session that reads back, synchronises and inspects like a recorded one.
 
 The XDF file is written here chunk by chunk after the XDF 1.0 specification (magic, FileHeader,
 StreamHeader, Samples, StreamFooter chunks; variable-length integers; float32 and string
-samples with a time stamp each), as LabRecorder writes it.
+samples with a time stamp each), without LabRecorder's clock offset and boundary chunks; a real
+LabRecorder file is imported in test_xdf_labrecorder.py.
 """
 
 from __future__ import annotations
@@ -172,3 +173,29 @@ def test_an_imported_xdf_session_processes_and_reviews(tmp_path, capsys):
     assert {s.device_id for s in trial.signals} == {"DEV1", "DEV2"}
     assert main(["review", str(folder), "--no-viewer"]) == 0
     assert (folder / "review.rrd").stat().st_size > 0
+
+
+def test_trials_from_the_calibration_markers():
+    """Calibration steps come from ``calibration STEP start/end`` (the session's own step
+    times; a later ``withdrawn`` marks the step superseded), and only in files without those
+    from the guide's ``go``/``accepted``."""
+    from app.lsl.xdf_import import _trials
+
+    exact = [
+        (10.0, "calibration calib_forearm go"),
+        (18.0, "calibration calib_forearm accepted"),
+        (9.0, "calibration calib_forearm start"),  # pushed at acceptance, stamped before
+        (17.5, "calibration calib_forearm end"),
+        (30.0, "calibration calib_forearm withdrawn"),
+        (40.0, "trial pour start"),
+        (45.0, "trial pour end"),
+    ]
+    assert _trials(exact, 5.0) == [
+        {"name": "calib_forearm", "start_s": 4.0, "end_s": 12.5, "kind": "calibration",
+         "superseded": True},
+        {"name": "pour", "start_s": 35.0, "end_s": 40.0},
+    ]  # fmt: skip
+    older = [(10.0, "calibration calib_forearm go"), (18.0, "calibration calib_forearm accepted")]
+    assert _trials(older, 5.0) == [
+        {"name": "calib_forearm", "start_s": 5.0, "end_s": 13.0, "kind": "calibration"}
+    ]
