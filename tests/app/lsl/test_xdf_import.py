@@ -86,8 +86,23 @@ def _signals(n: int, phase: float) -> np.ndarray:
     return np.column_stack([acc, gyr, mag])
 
 
-def write_xdf(path: Path, *, with_imu: bool = True) -> dict:
+def _clock_offsets(sid: int, times: np.ndarray, offsets: np.ndarray) -> bytes:
+    """ClockOffset chunks (tag 4) as LabRecorder writes them every 5 s: collection time (on the
+    stream's clock: LabRecorder's local_clock() less the offset) and offset (recording host
+    minus the stream's host: liblsl's time_correction), float64."""
+    return b"".join(
+        _chunk(4, struct.pack("<Idd", sid, float(t), float(v)))
+        for t, v in zip(times, offsets, strict=True)
+    )
+
+
+def write_xdf(path: Path, *, with_imu: bool = True, drift: float = 0.0) -> dict:
+    """Two armtrack IMU streams (5 s at 100 Hz), its markers and a foreign EMG stream. With
+    ``drift`` the IMU and marker streams' host runs apart from LabRecorder's: ClockOffset
+    chunks say offset(t) = 123 s + drift × (t − t_lsl), and ``truth`` holds the stamps on the
+    recording host's clock (sent + offset)."""
     t_lsl = 5000.0
+    offset = lambda t: 123.0 + drift * (np.asarray(t) - t_lsl)  # noqa: E731
     n = 500  # 5 s at 100 Hz
     out = b"XDF:" + _chunk(1, b'<?xml version="1.0"?><info><version>1.0</version></info>')
     truth = {}
@@ -102,12 +117,19 @@ def write_xdf(path: Path, *, with_imu: bool = True) -> dict:
             out += _header(sid, f"armtrack {seg}", "IMU", 9, 100.0, "float32", CHANNELS + acq)
             out += _numeric(sid, t[:250], x[:250]) + _numeric(sid, t[250:], x[250:])
             out += _footer(sid, t[0], t[-1], n)
-            truth[seg] = (t, x)
+            if drift:
+                ct = t_lsl + np.arange(0.0, 6.0, 1.0)
+                out += _clock_offsets(sid, ct, offset(ct))
+            truth[seg] = (t + offset(t) if drift else t, x)
             sid += 1
         marks = ["trial t1 start", "trial t1 end"]
         mt = [t_lsl + 1.0, t_lsl + 4.0]
         out += _header(sid, "armtrack markers", "Markers", 1, 0.0, "string", "")
         out += _strings(sid, mt, marks) + _footer(sid, mt[0], mt[1], 2)
+        if drift:
+            ct = t_lsl + np.arange(0.0, 6.0, 1.0)
+            out += _clock_offsets(sid, ct, offset(ct))
+            truth["markers"] = np.asarray(mt) + offset(mt)
         sid += 1
     t = t_lsl + np.arange(1000) / 200.0
     out += _header(sid, "EMG amp", "EMG", 2, 200.0, "float32", "")
@@ -199,3 +221,23 @@ def test_trials_from_the_calibration_markers():
     assert _trials(older, 5.0) == [
         {"name": "calib_forearm", "start_s": 5.0, "end_s": 13.0, "kind": "calibration"}
     ]
+
+
+def test_xdf_import_applies_the_clock_offsets(tmp_path, capsys):
+    """armtrack on another host than LabRecorder, whose clock drifts against it (0.2 %,
+    exaggerated): the import puts every stamp on the recording host's clock through the
+    file's ClockOffset chunks (pyxdf's fit), samples and markers alike."""
+    xdf = tmp_path / "two_hosts.xdf"
+    truth = write_xdf(xdf, drift=0.002)
+    assert main(["import-xdf", str(xdf), "--out", str(tmp_path / "rec")]) == 0
+    folder = Path(capsys.readouterr().out.strip().splitlines()[-1])
+    meta = json.loads((folder / "session.json").read_text())
+    t0 = truth["upper"][0][0]
+    assert abs(meta["xdf_t0_s"] - t0) < 1e-6
+    s = load_session(folder)
+    for seg in ("upper", "forearm"):
+        np.testing.assert_allclose(s.devices[seg].receive_s, truth[seg][0] - t0, atol=1e-6)
+    (trial,) = meta["trials"]
+    got = [trial["start_s"], trial["end_s"]]
+    np.testing.assert_allclose(got, truth["markers"] - t0, atol=1e-6)
+    assert abs(got[1] - got[0] - 3.0 * 1.002) < 1e-6  # 3 s of the drifting clock

@@ -130,7 +130,8 @@ def test_a_labrecorder_file_imports_as_the_session_it_recorded(tmp_path, capsys)
     s = load_session(folder)
     for seg, d in s.devices.items():
         assert len(d.samples) == sent[f"armtrack {seg}"][0] > 2800  # every sample in the file
-        assert abs(sent[f"armtrack {seg}"][1] - len(d.samples)) <= 1  # LabRecorder's footer
+        # LabRecorder's footer count leaves out the first sample (it counts after the first pull)
+        assert sent[f"armtrack {seg}"][1] == len(d.samples) - 1
         assert np.isfinite(d.samples.acc).all() and np.isfinite(d.samples.gyr).all()
         assert np.all(np.diff(d.receive_s) > 0)
     assert main(["inspect", str(folder), "--json"]) == 0
