@@ -19,6 +19,10 @@ difference is shown but judged against its 1σ, not against the 0.01° the deter
 keep. Subjects: ``draw_subject`` seeds of the tuning set (``bench.population.TUNING_SEEDS``;
 nothing is tuned here).
 
+``--lengths S,S,...``: how the cost grows with the recording, on one daily-activities (``adl``)
+trial of the first subject cut to each length (s): the refinement's flexion fit
+(``functional_flexion_axis``'s call: knots every 10 s, flexion azimuth only), both codes.
+
     nice -n 10 .venv/bin/python bench/bench_joint_axes.py [--subjects N] [--repeat R]
         [--against REV]
 """
@@ -113,23 +117,55 @@ def _rel(a: float, b: float) -> float:
     return abs(a - b) / max(abs(b), 1e-12) if (a or b) else 0.0
 
 
+def lengths(seconds: list[float], old, repeat: int) -> None:
+    """CPU time of the refinement's flexion fit against the recording's length."""
+    from bench.population import RATE, _trial_seed
+    from core.armsim import draw_subject
+
+    subject = TUNING_SEEDS[0]
+    model = draw_subject(subject)
+    tr = model.simulate("adl", RATE, _trial_seed(subject, "adl"), duration_s=max(seconds))
+    ru, rf = model.upper_rotation, model.fore_rotation
+    kw = dict(j1_perpendicular_to=ru[:, 1], fit_j2=False, knot_s=fc.TASK_KNOT_S)
+    print(f"cost against length (CPU s): subject {subject}, adl, flexion fit, knots every 10 s")
+    print(f"{'length s':>8} {'before':>8} {'now':>7} {'speed-up':>8} {'Δj1 °':>8}")
+    for sec in seconds:
+        n = int(sec * RATE)
+        up, fo = tr.upper, tr.fore
+        jt = fc.joint_trial(up.acc[:n], up.gyr[:n], fo.acc[:n], fo.gyr[:n], RATE)
+        f_old, t_old = _timed(repeat, old.fit_elbow_axes, [jt], ru[:, 0], rf[:, 1], **kw)
+        f_new, t_new = _timed(repeat, joint_axes.fit_elbow_axes, [jt], ru[:, 0], rf[:, 1], **kw)
+        d = _angle(f_new.j1, f_old.j1)
+        print(f"{sec:8.0f} {t_old:8.2f} {t_new:7.2f} {t_old / t_new:7.1f}× {d:8.5f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--subjects", type=int, default=3, help="tuning-set subjects (default 3)")
     ap.add_argument("--repeat", type=int, default=2, help="runs per fit, the least counts")
     ap.add_argument("--against", default="ea58e5d", help="git revision to compare with")
+    ap.add_argument("--lengths", default="", help="also: adl trial lengths (s), e.g. 150,300,600")
     args = ap.parse_args(argv)
     old = _module_at(args.against)
-    print(f"fit_elbow_axes: this tree against {args.against} (CPU s, same inputs)")
+    if args.lengths:
+        lengths([float(x) for x in args.lengths.split(",")], old, args.repeat)
+    if args.subjects:
+        subjects(args.subjects, old, args.repeat, args.against)
+    return 0
+
+
+def subjects(count: int, old, repeat: int, against: str) -> None:
+    """Every fit of the product's calibration of ``count`` tuning-set subjects, both codes."""
+    print(f"fit_elbow_axes: this tree against {against} (CPU s, same inputs)")
     head = f"{'subject':>7} {'fit':<30} {'before':>7} {'now':>6} {'speed-up':>8}"
     print(head + f" {'σ1 °':>9} {'Δj1 °':>8} {'σ2 °':>6} {'Δj2 °':>8} {'Δσ1':>5} {'Δσ2':>5} figs")
     tot_old = tot_new = 0.0
     worst = {True: 0.0, False: 0.0}  # determined axes: angle (deg); others: angle / 1σ
     worst_std = 0.0
-    for subject in TUNING_SEEDS[: args.subjects]:
+    for subject in TUNING_SEEDS[:count]:
         for label, a, kw in recorded_fits(subject):
-            f_old, t_old = _timed(args.repeat, old.fit_elbow_axes, *a, **kw)
-            f_new, t_new = _timed(args.repeat, joint_axes.fit_elbow_axes, *a, **kw)
+            f_old, t_old = _timed(repeat, old.fit_elbow_axes, *a, **kw)
+            f_new, t_new = _timed(repeat, joint_axes.fit_elbow_axes, *a, **kw)
             tot_old, tot_new = tot_old + t_old, tot_new + t_new
             cells = []
             for j, std in (("j1", "j1_std_deg"), ("j2", "j2_std_deg")):
@@ -153,7 +189,6 @@ def main(argv: list[str] | None = None) -> int:
         f"(≤ {AXIS_TOLERANCE_DEG}° {ok}), their 1σ within {worst_std:.1%}; undetermined axes "
         f"within {worst[False]:.2g} of their 1σ"
     )
-    return 0
 
 
 if __name__ == "__main__":
