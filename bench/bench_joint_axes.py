@@ -117,8 +117,28 @@ def _rel(a: float, b: float) -> float:
     return abs(a - b) / max(abs(b), 1e-12) if (a or b) else 0.0
 
 
-def lengths(seconds: list[float], old, repeat: int) -> None:
-    """CPU time of the refinement's flexion fit against the recording's length."""
+def _counted(mod, *args, **kwargs):
+    """``mod.fit_elbow_axes(...)``, its CPU time (s) and the solver's iterations (Jacobians) in
+    both of its solves."""
+    real, jevs = mod.least_squares, []
+
+    def counting(*a, **k):
+        sol = real(*a, **k)
+        jevs.append(sol.njev)
+        return sol
+
+    mod.least_squares = counting
+    try:
+        fit, sec = _timed(1, mod.fit_elbow_axes, *args, **kwargs)
+    finally:
+        mod.least_squares = real
+    return fit, sec, sum(jevs)
+
+
+def lengths(seconds: list[float], old) -> None:
+    """CPU time of the refinement's flexion fit against the recording's length, in all and per
+    solver iteration (the number of iterations depends on the path each code's Jacobian takes
+    the solver along, the cost of one on the code)."""
     from bench.population import RATE, _trial_seed
     from core.armsim import draw_subject
 
@@ -128,15 +148,19 @@ def lengths(seconds: list[float], old, repeat: int) -> None:
     ru, rf = model.upper_rotation, model.fore_rotation
     kw = dict(j1_perpendicular_to=ru[:, 1], fit_j2=False, knot_s=fc.TASK_KNOT_S)
     print(f"cost against length (CPU s): subject {subject}, adl, flexion fit, knots every 10 s")
-    print(f"{'length s':>8} {'before':>8} {'now':>7} {'speed-up':>8} {'Δj1 °':>8}")
+    print(f"{'length s':>8} {'before':>8} {'iter.':>6} {'ms/iter.':>8}   {'now':>6} {'iter.':>6} "
+          f"{'ms/iter.':>8} {'speed-up':>8} {'Δj1 °':>8}")  # fmt: skip
     for sec in seconds:
         n = int(sec * RATE)
         up, fo = tr.upper, tr.fore
         jt = fc.joint_trial(up.acc[:n], up.gyr[:n], fo.acc[:n], fo.gyr[:n], RATE)
-        f_old, t_old = _timed(repeat, old.fit_elbow_axes, [jt], ru[:, 0], rf[:, 1], **kw)
-        f_new, t_new = _timed(repeat, joint_axes.fit_elbow_axes, [jt], ru[:, 0], rf[:, 1], **kw)
-        d = _angle(f_new.j1, f_old.j1)
-        print(f"{sec:8.0f} {t_old:8.2f} {t_new:7.2f} {t_old / t_new:7.1f}× {d:8.5f}")
+        f_old, t_old, i_old = _counted(old, [jt], ru[:, 0], rf[:, 1], **kw)
+        f_new, t_new, i_new = _counted(joint_axes, [jt], ru[:, 0], rf[:, 1], **kw)
+        print(
+            f"{sec:8.0f} {t_old:8.2f} {i_old:6d} {1e3 * t_old / i_old:8.1f}   {t_new:6.2f} "
+            f"{i_new:6d} {1e3 * t_new / i_new:8.1f} {t_old / t_new:7.1f}× "
+            f"{_angle(f_new.j1, f_old.j1):8.5f}"
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -148,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     old = _module_at(args.against)
     if args.lengths:
-        lengths([float(x) for x in args.lengths.split(",")], old, args.repeat)
+        lengths([float(x) for x in args.lengths.split(",")], old)
     if args.subjects:
         subjects(args.subjects, old, args.repeat, args.against)
     return 0

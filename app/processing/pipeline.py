@@ -400,10 +400,12 @@ def refinement_pieces(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
     when they last ``REFINE_MAX_S`` or less in all, else one piece of ``REFINE_PIECE_S``
     seconds in the middle of them (marked ``"refinement_piece"``).
 
-    ``core.refine_calibration`` fits a heading offset every 10 s, and its cost grows much faster
-    than the data (measured on simulated daily activities: 300 s 5 s CPU, 600 s 36 s, two
-    trials of 150 s 35 s, an hour many minutes), while the flexion axis' 1σ is ~0.04° from 300 s
-    already, far below the 1° it must reach to be used (docs/methods/long-recordings.md)."""
+    ``core.refine_calibration`` fits a heading offset every 10 s, and its cost grew much faster
+    than the data (measured with the numerically differenced Jacobian of before 2026-12-18, on
+    simulated daily activities: 300 s 5 s CPU, 600 s 36 s, two trials of 150 s 35 s, an hour
+    many minutes; now one solver iteration costs half as much or less, but their number varies),
+    while the flexion axis' 1σ is ~0.04° from 300 s already, far below the 1° it must reach to
+    be used (docs/methods/long-recordings.md)."""
     spans = [(float(t["start_s"]), float(t["end_s"])) for t in tasks]
     lengths = [b - a for a, b in spans]
     total = sum(lengths)
