@@ -10,6 +10,9 @@ silence). A device that disconnects is reported by name and retried in the backg
 A device whose data end (a replay at the end of its file: ``DeviceFinished``) is done, not
 disconnected: an ``end`` event is stored, and once every device is done ``run`` returns and
 ``ended`` is True, so the recording ends cleanly with everything they sent.
+
+Time (polling, fsync, status, silence, reconnect retries) is ``clock``'s
+(``app.recording.clock``): the machine's clock by default, a virtual clock in tests.
 """
 
 from __future__ import annotations
@@ -17,13 +20,13 @@ from __future__ import annotations
 import contextlib
 import sys
 import threading
-import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TextIO
 
 import numpy as np
 
+from app.recording.clock import SYSTEM_CLOCK, Clock
 from app.recording.session_writer import SessionWriter
 from devices.base import Batch, Device
 from devices.errors import DeviceDisconnected, DeviceError, DeviceFinished
@@ -50,19 +53,20 @@ class DeviceStatus:
     bad_bytes: int = 0
     bytes: int = 0
     last_counter: int | None = None
-    last_data_mono: float = field(default_factory=time.monotonic)
+    last_data_mono: float = 0.0  #: host monotonic s of the last data (the recorder's clock)
     connected: bool = True
     finished: bool = False
     disconnects: int = 0
     rate_hz: float = 0.0
     _rate_frames: int = 0
-    _rate_t: float = field(default_factory=time.monotonic)
+    _rate_t: float = 0.0
 
-    def line(self) -> str:
+    def line(self, now: float) -> str:
+        """The device's part of the status line at host monotonic time ``now`` (s)."""
         state = "DISCONNECTED" if not self.connected else ""
         if self.finished:
             state = "ENDED"
-        silent = time.monotonic() - self.last_data_mono
+        silent = now - self.last_data_mono
         if self.connected and not self.finished and silent > _SILENT_S:
             state = f"SILENT {silent:.0f}s"
         return (
@@ -82,30 +86,42 @@ class Recorder:
         status_out: TextIO | str | None = "stderr",
         status_every_s: float = 0.5,
         on_event: Callable[[str], None] | None = None,
+        clock: Clock = SYSTEM_CLOCK,
     ):
+        """``clock``: host time of the polling, status and reconnects (default the machine's;
+        the session writer's and the devices' receive times must be on the same clock)."""
         self.writer = writer
         self.devices = devices
-        self.status = {seg: DeviceStatus(seg, dev.name) for seg, dev in devices.items()}
+        self.clock = clock
+        now = self._now()
+        self.status = {
+            seg: DeviceStatus(seg, dev.name, last_data_mono=now, _rate_t=now)
+            for seg, dev in devices.items()
+        }
         # "stderr": sys.stderr as it is now (not as it was when this module was imported)
         self.status_out = sys.stderr if status_out == "stderr" else status_out
         self.status_every_s = status_every_s
         self._tty = bool(self.status_out is not None and self.status_out.isatty())
         self._last_status = 0.0
-        self._last_line = time.monotonic()
-        self._last_sync = time.monotonic()
+        self._last_line = now
+        self._last_sync = now
         self._reconnecting: dict[str, threading.Thread] = {}
         self._lock = threading.Lock()
         self._stop_reconnect = threading.Event()
         self.on_event = on_event or self._print_event
         self._trial: tuple[str, float] | None = None  # (name, monotonic start) while one runs
 
+    def _now(self) -> float:
+        """Host monotonic time (s) of ``clock``."""
+        return self.clock.monotonic_ns() / 1e9
+
     def trial_started(self, name: str) -> None:
         """Show the trial's name and elapsed time in the status line from now on."""
-        self._trial = (name, time.monotonic())
+        self._trial = (name, self._now())
 
     def trial_ended(self) -> None:
         if self._trial is not None:
-            self._show_status(time.monotonic(), force=True)  # its last elapsed time, also in a log
+            self._show_status(self._now(), force=True)  # its last elapsed time, also in a log
         self._trial = None
 
     # ---------------------------------------------------------------- output
@@ -116,11 +132,12 @@ class Recorder:
 
     def status_line(self) -> str:
         """One line: the running trial and its elapsed time (m:ss.s), then every device."""
-        devices = " | ".join(s.line() for s in self.status.values())
+        now = self._now()
+        devices = " | ".join(s.line(now) for s in self.status.values())
         if self._trial is None:
             return devices
         name, t0 = self._trial
-        m, sec = divmod(time.monotonic() - t0, 60.0)
+        m, sec = divmod(now - t0, 60.0)
         return f"trial '{name}' {int(m)}:{sec:04.1f} | {devices}"
 
     def _show_status(self, now: float, force: bool = False) -> None:
@@ -147,20 +164,20 @@ class Recorder:
 
     def run(self, duration_s: float | None, stop: threading.Event | None = None) -> None:
         """Record until ``duration_s`` elapsed or ``stop`` is set (Ctrl-C propagates)."""
-        t_end = None if duration_s is None else time.monotonic() + duration_s
+        t_end = None if duration_s is None else self._now() + duration_s
         stop = stop or threading.Event()
         while not stop.is_set() and not self.ended:
-            now = time.monotonic()
+            now = self._now()
             if t_end is not None and now >= t_end:
                 break
             self.poll()
-            self._show_status(time.monotonic())
-            stop.wait(_POLL_S)
+            self._show_status(self._now())
+            self.clock.wait(_POLL_S, stop)
         self.poll()
 
     def poll(self) -> None:
         """Read every connected device once, write, fsync when due."""
-        now = time.monotonic()
+        now = self._now()
         for seg, dev in self.devices.items():
             st = self.status[seg]
             if not st.connected or st.finished:
@@ -250,17 +267,18 @@ class Recorder:
                     header = dev.header
                     if header:  # the new Configuration message, as the device sent it
                         try:
-                            self.writer.logs[seg].append([(header, time.monotonic_ns())])
+                            t_ns = self.clock.monotonic_ns()
+                            self.writer.logs[seg].append([(header, t_ns)])
                         except OSError:
                             pass
                     with contextlib.suppress(OSError):  # the main loop reports write errors
                         self.writer.add_event(seg, "reconnect")
                     st = self.status[seg]
-                    st.last_data_mono = time.monotonic()
+                    st.last_data_mono = self._now()
                     st.connected = True
                 self.on_event(f"armtrack: device {seg} ({st.name}) reconnected")
                 return
-            self._stop_reconnect.wait(0.5)
+            self.clock.wait(0.5, self._stop_reconnect)
 
     def close(self) -> None:
         """Stop reconnect attempts (devices are closed by their owner)."""

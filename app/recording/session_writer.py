@@ -12,7 +12,8 @@ Layout (see docs/formats/session-folder.md)::
     <folder>/<segment>.hid-descriptor  its report descriptor as read from the device
 
 Times in ``session.json`` are seconds from the session's start (``t0_mono_ns``, host
-``time.monotonic_ns()``); ``started_utc`` is the wall clock at that moment.
+``time.monotonic_ns()``); ``started_utc`` is the wall clock at that moment. Both come from the
+writer's ``clock`` (``app.recording.clock``: the machine's by default, a virtual one in tests).
 """
 
 from __future__ import annotations
@@ -21,13 +22,13 @@ import contextlib
 import datetime as _dt
 import re
 import threading
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 from app.atomic import write_atomic, write_json_atomic
 from app.errors import UserError
+from app.recording.clock import SYSTEM_CLOCK, Clock
 from app.recording.rawlog import RawLog
 
 __all__ = [
@@ -106,12 +107,14 @@ class SessionWriter:
         software_version: str,
         time_scale: float = 1.0,
         task: str | None = None,
+        clock: Clock = SYSTEM_CLOCK,
     ):
         """``time_scale``: only for simulated devices running faster than real time
         (``SimSettings.time_scale``): session seconds per host second; stored in session.json
         (``"time_scale"``, left out when 1) and applied to every ``*_s`` time written.
         ``task``: what the subject does in this session (e.g. "eating"), ``"task"`` in
-        session.json (None when not given)."""
+        session.json (None when not given). ``clock``: the host clocks of the session (the
+        devices' receive times must be on the same monotonic clock)."""
         check_subject_code(subject)
         if side not in ("left", "right"):
             raise ValueError(f"side {side!r}: use 'left' or 'right'")
@@ -119,8 +122,9 @@ class SessionWriter:
             raise ValueError(f"time_scale {time_scale}: use a factor in (0, 100]")
         self.folder = Path(folder)
         self.time_scale = float(time_scale)
-        self.t0_mono_ns = time.monotonic_ns()
-        self.t0_wall_ns = time.time_ns()
+        self.clock = clock
+        self.t0_mono_ns = clock.monotonic_ns()
+        self.t0_wall_ns = clock.time_ns()
         self.logs: dict[str, RawLog] = {}
         #: called with (text, t_s) for every trial start and end and device event (e.g. the LSL
         #: marker stream of ``armtrack record --lsl``); must not block
@@ -149,7 +153,7 @@ class SessionWriter:
     def t_s(self, t_mono_ns: int | None = None) -> float:
         """Seconds since the session start for a host monotonic time (now by default), times
         ``time_scale``."""
-        t = time.monotonic_ns() if t_mono_ns is None else t_mono_ns
+        t = self.clock.monotonic_ns() if t_mono_ns is None else t_mono_ns
         return round((t - self.t0_mono_ns) / 1e9 * self.time_scale, 6)
 
     def save(self) -> None:
@@ -351,7 +355,7 @@ class SessionWriter:
             trial = self.meta["trials"][-1]
             trial["end_s"] = self.t_s()
             self._tell(f"trial {trial['name']} end", trial["end_s"])
-        self.meta["ended_utc"] = _utc(time.time_ns())
+        self.meta["ended_utc"] = _utc(self.clock.time_ns())
         self.meta["complete"] = bool(clean and not errors)
         self.meta["end_reason"] = reason
         for d in self.meta["devices"]:

@@ -12,12 +12,12 @@ was queued. The raw bytes are passed on untouched.
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from app.recording.clock import SYSTEM_CLOCK, Clock
 from devices.base import Batch, Device, Identity, StreamConfig
 from devices.xbus.decode import Decoder
 
@@ -78,11 +78,15 @@ class TeeDevice(Device):
 class LiveSamples:
     """Decoded acc (m/s²) and gyr (rad/s) per segment from the batches of tee'd devices.
 
-    ``poller``: called by :meth:`poll` to make the devices be read (e.g. ``recorder.poll``).
+    ``poller``: called by :meth:`poll` to make the devices be read (e.g. ``recorder.poll``);
+    ``clock``: whose time :meth:`poll` waits (the recorder's, ``app.recording.clock``).
     """
 
-    def __init__(self, poller: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self, poller: Callable[[], None] | None = None, *, clock: Clock = SYSTEM_CLOCK
+    ) -> None:
         self.poller = poller
+        self.clock = clock
         self._queue: list[tuple[str, np.ndarray, np.ndarray]] = []
         self._decoders: dict[str, Decoder] = {}
         self._lock = threading.Lock()
@@ -124,5 +128,5 @@ class LiveSamples:
         with self._lock:
             out, self._queue = self._queue, []
         if not out and timeout > 0:
-            time.sleep(timeout)
+            self.clock.wait(timeout)
         return out

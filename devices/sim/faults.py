@@ -3,7 +3,9 @@
 ``SimSettings`` fixes how the device behaves from boot (identity, clock, delivery, handshake
 quirks); faults that happen *during* a run are requested on the running device
 (``SimulatedMTi.corrupt``, ``drop_frames``, ``stall``, ``disconnect``, ``reconnect``) or scheduled
-up front with ``SimSettings.schedule`` as ``(t_s_after_start_of_measurement, action, arg)``.
+up front with ``SimSettings.schedule`` as ``(t_s_after_start_of_measurement, action, arg)``
+(action ``corrupt``, ``drop``, ``stall``, ``disconnect`` or ``reboot``: unplugged for ``arg`` s,
+then it boots again with its clock and counter restarted).
 """
 
 from __future__ import annotations

@@ -249,6 +249,8 @@ class SimulatedMTi:
             self.stall(float(arg or 1.0))
         elif action == "disconnect":
             self.disconnect(float(arg or 1.0))
+        elif action == "reboot":  # unplugged for arg s, then it boots again (clock restarts)
+            self.disconnect(float(arg or 1.0), reboot=True)
         else:
             raise ValueError(f"unknown simulated fault {action!r}")
 

@@ -1,4 +1,10 @@
-"""End to end over ptys: two simulated devices recorded into a session, read back exactly."""
+"""End to end: two simulated devices recorded into a session, read back exactly.
+
+The recording itself runs on the virtual clock (``tests.recording_helpers.record_loop``: the
+simulators, the device code, the recorder and the session writer on one ``VirtualClock``, in
+memory), so every frame sent is in the session and every receive time is the simulated delivery,
+on any machine. ``armtrack record --sim`` runs as users run it, over real ptys (``realtime``).
+"""
 
 import json
 
@@ -8,49 +14,48 @@ import pytest
 from app.cli import main
 from app.session.reader import load_session
 from app.sim.motion import arm_motion_sources
-from tests.recording_helpers import record_sim, run_cli
-
-pytestmark = pytest.mark.realtime  # records simulated devices over ptys
+from tests.recording_helpers import record_loop, run_cli
 
 
-def check_exact(session, truth, rate_hz, seconds):
+def check_exact(session, truth, rate_hz, seconds, tick_s=0.001):
     for seg, dev in session.devices.items():
         t = truth[seg]
         sent = t["sent"]
         counters = dev.samples.packet_counter
-        assert len(counters) >= 0.97 * rate_hz * seconds
+        assert len(counters) >= rate_hz * seconds
         assert np.all(np.diff(counters) == 1), f"{seg}: counters not contiguous"
-        # every frame the simulator sent until the end is in the session, in order
+        # every frame the simulator sent until the end is in the session, in order (the
+        # recorder's last poll comes after the last delivery: nothing is in flight)
         sent_counters = t["counter"][sent]
-        assert np.array_equal(counters, sent_counters[: len(counters)])
-        # only the last instants: what the simulator sent while the recorder was stopping
-        # (up to a second on a loaded 2-core machine: the crash-safety bound of issue 3)
-        assert len(sent_counters) - len(counters) <= 1.0 * rate_hz
+        assert np.array_equal(counters, sent_counters)
         idx = np.searchsorted(t["counter"], counters)
         assert np.array_equal(dev.samples.acc, t["acc"][idx].astype(np.float32).astype(float))
         assert np.array_equal(dev.samples.gyr, t["gyr"][idx].astype(np.float32).astype(float))
         assert dev.decoded.bad_bytes == 0
         assert np.all(np.isfinite(dev.receive_s))
-        # receive times are after the true sample times, and not by much (no bursts here)
+        # receive times: the simulated delivery (immediate without bursts), seen at the
+        # reader's next tick of the virtual clock
         t0 = session.meta["t0_mono_ns"]
         true_s = (t["t_host_ns"][idx] - t0) / 1e9
         latency = dev.receive_s - true_s
-        assert latency.min() > 0 and np.median(latency) < 0.05
+        assert latency.min() >= 0 and latency.max() <= tick_s + 1e-6
         part = dev.trial("trial1")
         assert 0 < len(part.samples) <= len(counters)
 
 
-@pytest.mark.parametrize("rate_hz", [100, 1000])
-def test_ten_seconds_two_devices_every_frame(tmp_path, rate_hz):
+@pytest.mark.parametrize("rate_hz,tick_s", [(100, 0.001), (1000, 0.004)])
+def test_ten_seconds_two_devices_every_frame(tmp_path, rate_hz, tick_s):
+    """(The host reads every ``tick_s``: at 1000 Hz every 4 ms, four frames a read.)"""
     motions = arm_motion_sources(side="right", rate_hz=rate_hz, duration_s=10, seed=1)
-    session, truth = record_sim(tmp_path, 10.0, rate_hz, motions=motions)
+    session, truth = record_loop(tmp_path, 10.0, rate_hz, motions=motions, tick_s=tick_s)
     assert session.complete and not session.warnings
-    check_exact(session, truth, rate_hz, 10.0)
+    check_exact(session, truth, rate_hz, 10.0, tick_s)
     # the two devices moved differently (a real arm, not two copies of one signal)
     a, b = (session.devices[s].samples.acc[:100] for s in ("upper", "forearm"))
     assert not np.allclose(a, b)
 
 
+@pytest.mark.realtime  # armtrack record --sim: simulated devices over real ptys
 def test_cli_record_sim_and_inspect(tmp_path, capsys):
     res = run_cli(
         "record", "--sim", "--duration", "2", "--out", str(tmp_path), "--rate", "100",

@@ -1,15 +1,23 @@
-"""End to end: two simulated MTi devices over ptys, recorded, put on one clock (issue 4).
+"""End to end: two simulated MTi devices recorded and put on one clock (issue 4).
 
 The simulators know the true host time of every sample. With drifts of -40 and +35 ppm,
-different clock offsets, 16 ms burst delivery and latency spikes of up to 50 ms, after the first
-10 s the two devices must be aligned to better than 1 ms RMS and 3 ms at worst. The stored sync
-report must show in ``armtrack inspect --json``.
+different clock offsets, 16 ms burst delivery (the converter's latency timer, up to 2 ms late
+each time) and latency spikes of up to 50 ms, after the first 10 s the two devices must be
+aligned to better than 1 ms RMS and 3 ms at worst. The stored sync report must show in
+``armtrack inspect --json``.
+
+The recordings run on the virtual clock (``tests.recording_helpers.record_loop``: simulators,
+device code, recorder and session writer on one ``VirtualClock``, in-memory links, the host
+waking an exponential 0.3 ms late), so the delivery is the simulated one and the same on every
+run: over ptys the simulator's thread competed with the machine's load and the latency floor
+itself trended, which no receive-time method can tell from drift. Real serial ports are
+checked in ``tests/devices/plugins/test_devices_xsens_serial.py`` and
+``tests/app/recording/test_recording_e2e.py``.
 """
 
 from __future__ import annotations
 
 import json
-import threading
 
 import numpy as np
 import pytest
@@ -18,11 +26,10 @@ from app.session.reader import load_session
 from app.session.sync import SYNC_FORMAT, compute_session_sync, device_sync, session_sync
 from devices.timesync import fit_lower_envelope
 from devices.timesync.hwsync import SYNC_IN_MARKER, SYNC_OUT_MARKER
-from tests.recording_helpers import record_sim
-
-pytestmark = pytest.mark.realtime  # time sync of simulated devices streaming over ptys in real time
+from tests.recording_helpers import record_loop
 
 DRIFT = {"upper": -40.0, "forearm": 35.0}
+LOOP = dict(tick_s=0.001, os_delay_ms=0.3)  # record_loop: the host reads every 1 ms, 0.3 ms late
 OFFSET = {"upper": 0.5, "forearm": 2.0}
 
 
@@ -35,10 +42,11 @@ def recorded(tmp_path_factory):
             burst_ms=16,
             spike_prob=0.05,
             spike_max_ms=50,
+            burst_jitter_ms=2.0,
         )
         for seg in DRIFT
     }
-    return record_sim(tmp_path_factory.mktemp("sync"), 25.0, 100, per_device=opts)
+    return record_loop(tmp_path_factory.mktemp("sync"), 25.0, 100, per_device=opts, **LOOP)
 
 
 def _truth_times(session, truth, seg, ds):
@@ -65,11 +73,9 @@ def test_two_simulated_devices_aligned(recorded):
         assert rep.segments == 1 and rep.gaps == 0
         assert rep.offset_s == pytest.approx(intercept, abs=2e-3)
         assert abs((slope - 1) * 1e6 - DRIFT[seg]) < 0.01  # the simulator's clock as set
-        # Over 25 s on a busy 2-core host the latency floor itself trends (the simulator's
-        # thread competes for CPU), which no receive-time method can tell from drift; the
-        # 2 ppm after 60 s criterion is tested on synthetic streams and measured in
-        # bench/bench_timesync.py. Here the report must be honest: the true drift lies within
-        # the drift uncertainty it states.
+        # the 2 ppm after 60 s criterion is tested in test_devices_sim_loop and measured in
+        # bench/bench_timesync.py; here, after 25 s, the report must be honest: the true drift
+        # lies within the drift uncertainty it states
         latency = ds.receive_s - true[seg]
         trend_ppm = fit_lower_envelope(true[seg], latency).slope * 1e6
         print(
@@ -77,8 +83,7 @@ def test_two_simulated_devices_aligned(recorded):
             f"(true {DRIFT[seg]:+.1f}), latency floor trend {trend_ppm:+.2f} ppm"
         )
         assert abs(rep.drift_ppm - DRIFT[seg]) <= rep.drift_uncertainty_ppm
-        # and the bound says something on 25 s: 30-70 ppm measured here, up to 102 while
-        # other test runs loaded the 2-core machine (the true drifts are -40 and +35 ppm)
+        # and the bound says something on 25 s (the true drifts are -40 and +35 ppm)
         assert rep.drift_uncertainty_ppm < 200.0
     oa = np.argsort(true["upper"])
     rel = err["forearm"] - np.interp(true["forearm"], true["upper"][oa], err["upper"][oa])
@@ -114,19 +119,12 @@ def test_inspect_shows_and_stores_the_sync_report(recorded, cli):
 def test_clock_reset_when_a_device_reboots(tmp_path):
     """The forearm device is unplugged 6 s in and reboots (clock and counter restart at 0):
     its stream gets a second clock segment and stays aligned with the upper arm."""
-    opts = {seg: dict(drift_ppm=DRIFT[seg], offset_s=OFFSET[seg], burst_ms=16) for seg in DRIFT}
-    timers = []
-
-    def during(devs):
-        t = threading.Timer(6.0, lambda: devs["forearm"].simulator.disconnect(1.5, reboot=True))
-        timers.append(t)
-        t.start()
-
-    try:
-        session, truth = record_sim(tmp_path, 16.0, 100, per_device=opts, during=during)
-    finally:
-        for t in timers:
-            t.cancel()
+    opts = {
+        seg: dict(drift_ppm=DRIFT[seg], offset_s=OFFSET[seg], burst_ms=16, burst_jitter_ms=2.0)
+        for seg in DRIFT
+    }
+    opts["forearm"]["schedule"] = [(6.0, "reboot", 1.5)]
+    session, truth = record_loop(tmp_path, 16.0, 100, per_device=opts, **LOOP)
     t0 = int(session.meta["t0_mono_ns"])
     res = {}
     for seg, dev in session.devices.items():
@@ -162,10 +160,10 @@ def test_hardware_sync_markers_from_the_simulators(tmp_path):
         "forearm": dict(drift_ppm=35, offset_s=2.0, burst_ms=16),
     }
 
-    def during(devs):
+    def during(devs, clock):
         devs["forearm"].simulator.settings.sync_in = devs["upper"].simulator.sync_out_pulses
 
-    session, truth = record_sim(tmp_path, 12.0, 100, per_device=opts, during=during)
+    session, truth = record_loop(tmp_path, 12.0, 100, per_device=opts, during=during, **LOOP)
     sw = {s: np.asarray(d.samples.status_word) for s, d in session.devices.items()}
     n_out = np.count_nonzero(sw["upper"] & SYNC_OUT_MARKER)
     n_in = np.count_nonzero(sw["forearm"] & SYNC_IN_MARKER)

@@ -85,12 +85,11 @@ def test_devices_command_without_hardware(capsys):
 
 
 def test_status_line_warns_when_a_device_falls_silent():
-    st = DeviceStatus("upper", "upper")
-    assert "SILENT" not in st.line()
-    st.last_data_mono -= 3.0
-    assert "SILENT 3s" in st.line()
+    st = DeviceStatus("upper", "upper", last_data_mono=100.0)
+    assert "SILENT" not in st.line(100.5)
+    assert "SILENT 3s" in st.line(103.0)
     st.connected = False
-    assert "DISCONNECTED" in st.line()
+    assert "DISCONNECTED" in st.line(103.0)
 
 
 def test_motion_source_is_swapped_while_streaming():
