@@ -222,19 +222,25 @@ class XsensDevice(Device):
         return parser.feed(data) if data else []
 
     def _try_config(self, duration: float) -> str:
-        """GoToConfig until acked: 'config', 'alive' (messages but no ack) or 'silent'."""
+        """GoToConfig until acked: 'config', 'alive' (messages but no ack) or 'silent'.
+
+        What arrived by the deadline counts: once it has passed, the bytes waiting are read
+        once more (without waiting) before giving up, so a host that was busy elsewhere past the
+        deadline does not take an answering device for a silent one."""
         parser = StreamParser()
         seen = False
         t_end = self._now_s() + duration
         next_send = 0.0
         while True:
             now = self._now_s()
-            if now >= t_end:
-                return "alive" if seen else "silent"
-            if now >= next_send:
+            last_look = now >= t_end
+            if not last_look and now >= next_send:
                 self._send(MID.GoToConfig)
                 next_send = now + _GOTOCONFIG_INTERVAL_S
-            for msg in self._read_messages(parser, _READ_TIMEOUT_S):
+            msgs = self._read_messages(parser, 0.0 if last_look else _READ_TIMEOUT_S)
+            if last_look and not any(m.mid == MID.GoToConfigAck for m in msgs):
+                return "alive" if seen or msgs else "silent"
+            for msg in msgs:
                 if not seen:
                     seen = True
                     t_end = max(t_end, self._now_s() + self.handshake_timeout)
@@ -306,8 +312,10 @@ class XsensDevice(Device):
         for _ in range(3):
             self._send(mid, payload)
             t_end = self._now_s() + timeout / 3
-            while self._now_s() < t_end:
-                for msg in self._read_messages(parser, _READ_TIMEOUT_S):
+            last_look = False
+            while not last_look:  # after the deadline, one more look at what arrived by then
+                last_look = self._now_s() >= t_end
+                for msg in self._read_messages(parser, 0.0 if last_look else _READ_TIMEOUT_S):
                     if msg.mid == expect:
                         return bytes(msg.payload)
                     if msg.mid == MID.Error:

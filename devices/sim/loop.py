@@ -415,6 +415,7 @@ def open_loop_device(
     motions: list[MotionSource | None] | None = None,
     handshake_timeout: float = 2.0,
     os_delay_ms: float = 0.0,
+    bauds: tuple[int, ...] | None = None,
 ) -> XsensDevice:
     """A simulated device on an in-memory link, opened and handshaken like a real one.
 
@@ -422,6 +423,8 @@ def open_loop_device(
     master with that many sensors and ``motions``) whose receive times and deadlines are
     ``clock``'s, the host seeing each delivery ``os_delay_ms`` (exponential mean)
     late; ``.simulator`` is the ``SimulatedMTi`` / ``SimulatedMaster`` (faults, truth).
+    ``bauds``: the baud rates the host tries, as over a serial port (None: the link has no
+    baud rate; with rates, a host at the wrong one reads noise, as from a real port).
     Closing the device stops nothing else: the simulator has no thread.
     """
     link = LoopLink(name)
@@ -444,7 +447,7 @@ def open_loop_device(
         name=name,
         address=link.path,
         plugin_name="sim-loop",
-        bauds=None,
+        bauds=bauds,
         handshake_timeout=handshake_timeout,
         reopen=reopen,
         simulator=sim,

@@ -1,4 +1,12 @@
-"""The xsens-serial plugin (pyserial, unchanged) against simulated MTi devices on ptys."""
+"""The xsens-serial plugin (pyserial, unchanged) against simulated MTi devices on ptys.
+
+What needs a real serial port: the handshake through pyserial, streaming, a port that vanishes
+and comes back, port names. The protocol itself (boot modes, ignored GoToConfigs, the Reset
+fallback, baud rate detection, refused configurations, time-outs) is tested on the virtual
+clock (``tests/devices/sim/test_devices_sim_loop.py``). The simulator runs in real time here,
+on a thread that competes with the machine's load, so these tests assert what the method
+guarantees (every frame sent arrives, in order, unchanged), never how many arrive per second.
+"""
 
 import time
 
@@ -17,12 +25,18 @@ def open_serial(sim: SimulatedMTi, **opts) -> XsensDevice:
     return XsensSerialPlugin().open(sim.path, name=sim.name, **opts)
 
 
-def collect(dev, seconds: float) -> bytes:
+def collect(dev, frames: int, hang_s: float = 60.0) -> bytes:
+    """Read until ``frames`` inertial frames have arrived (however long the loaded machine
+    takes; ``hang_s`` real seconds only guard against a hang); returns the bytes read."""
     out = bytearray()
-    t_end = time.monotonic() + seconds
-    while time.monotonic() < t_end:
+    got = 0
+    t_end = time.monotonic() + hang_s
+    while got < frames:
+        assert time.monotonic() < t_end, f"only {got} of {frames} frames in {hang_s} s"
         for b in dev.read(0.05):
             out += b.data
+            if b.samples is not None:
+                got += sum(len(s) for s in b.samples.devices.values())
     return bytes(out)
 
 
@@ -44,40 +58,20 @@ def test_handshake_identity_and_streaming(boot):
             assert dev.header[:4] == bytes((0xFA, 0xFF, 0x0D, 118))
             dev.configure(StreamConfig(rate_hz=200))
             dev.start()
-            data = collect(dev, 1.0)
+            data = collect(dev, 200)
         finally:
             dev.close()
+        truth = sim.truth()
     s = decode_bytes(data).devices[0xFF]
-    assert 150 <= len(s) <= 260
-    assert np.all(np.diff(s.packet_counter) == 1)
+    assert len(s) >= 200
+    # every frame the simulator sent from the first one read on, in order, unchanged
+    sent = truth["counter"][truth["sent"]] & 0xFFFF
+    first = int(np.flatnonzero(sent == s.packet_counter_raw[0])[0])
+    assert np.array_equal(s.packet_counter_raw, sent[first : first + len(s)])
     assert np.allclose(s.acc, [0, 0, 9.81], atol=1e-5)
 
 
-def test_boot_into_measurement_ignoring_first_gotoconfigs():
-    settings = SimSettings(boot_mode="measurement", ignore_gotoconfig=6, boot_rate_hz=400)
-    with SimulatedMTi("busy", settings) as sim:
-        time.sleep(0.2)  # it is streaming before the host even opens the port
-        dev = open_serial(sim)
-        try:
-            assert dev.identity.device_id == f"{settings.device_id:08X}"
-            assert sim.proto.state == "config"
-            assert sim.proto._ignore_left == 0  # all six were ignored, the seventh acked
-        finally:
-            dev.close()
-
-
-def test_device_ignoring_gotoconfig_forever_is_reset():
-    settings = SimSettings(boot_mode="measurement", ignore_gotoconfig=10_000)
-    with SimulatedMTi("stubborn", settings) as sim:
-        dev = open_serial(sim, bauds=(921600,))
-        try:
-            assert dev.identity.product_code.startswith("MTi")
-            assert sim.proto._boots == 2  # the handshake fell back to Reset
-        finally:
-            dev.close()
-
-
-def test_baud_rate_detection():
+def test_baud_rate_detection_through_pyserial():
     with SimulatedMTi("slow", SimSettings(baud=460800, boot_mode="measurement")) as sim:
         dev = open_serial(sim)
         try:
@@ -87,25 +81,12 @@ def test_baud_rate_detection():
 
 
 def test_never_answering_device_times_out_clearly():
+    """(How long it takes is asserted in virtual time, test_devices_sim_loop.)"""
     with SimulatedMTi("mute", SimSettings(never_answer=True)) as sim:
-        t0 = time.monotonic()
         with pytest.raises(DeviceTimeout) as exc:
             open_serial(sim, bauds=(115200, 921600))
-        assert time.monotonic() - t0 < 5
     msg = str(exc.value)
     assert "mute" in msg and "no answer" in msg and "921600" in msg and "\n" not in msg
-
-
-def test_refuses_a_configuration_the_device_changed():
-    with SimulatedMTi("odd", SimSettings(boot_mode="config")) as sim:
-        dev = open_serial(sim)
-        try:
-            with pytest.raises(DeviceError, match="different output configuration"):
-                dev.configure(StreamConfig(rate_hz=300))
-            with pytest.raises(DeviceError, match="not supported"):
-                dev.configure(StreamConfig(rate_hz=100, outputs=("euler_magic",)))
-        finally:
-            dev.close()
 
 
 @pytest.mark.parametrize("port", ["/dev/does-not-exist-armtrack", "", "/tmp"])
@@ -131,7 +112,7 @@ def test_disconnect_is_reported_and_reconnect_resumes():
     try:
         dev.configure(StreamConfig(rate_hz=100))
         dev.start()
-        first = collect(dev, 0.5)
+        first = collect(dev, 31)
         sim.disconnect()
         with pytest.raises(DeviceDisconnected, match="cable"):
             for _ in range(40):
@@ -139,7 +120,7 @@ def test_disconnect_is_reported_and_reconnect_resumes():
         assert not dev.reconnect()  # still unplugged
         sim.reconnect()
         assert dev.reconnect()
-        second = collect(dev, 0.5)
+        second = collect(dev, 31)
     finally:
         dev.close()
     a = decode_bytes(first).devices[0xFF].packet_counter_raw

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from devices.base import StreamConfig
-from devices.errors import DeviceDisconnected, DeviceTimeout
+from devices.errors import DeviceDisconnected, DeviceError, DeviceTimeout
 from devices.sim import SimSettings
 from devices.sim.loop import LoopLink, LoopTransport, VirtualClock, open_loop_device
 from devices.timesync import receive_times, sync_device
@@ -67,6 +67,58 @@ def test_handshake_in_every_boot_mode(boot):
         assert clock.now() - 1000.0 < 1.0  # virtual seconds: GoToConfig every 50 ms at most 4x
         got = dev.configure(StreamConfig(rate_hz=200))
         assert got.rate_hz == 200
+    finally:
+        dev.close()
+
+
+def test_boot_into_measurement_ignoring_first_gotoconfigs():
+    clock = VirtualClock()
+    settings = SimSettings(boot_mode="measurement", ignore_gotoconfig=6, boot_rate_hz=400)
+    dev = open_loop_device("busy", settings, clock=clock)
+    try:
+        sim = dev.simulator
+        assert dev.identity.device_id == f"{settings.device_id:08X}"
+        assert sim.proto.state == "config"
+        assert sim.proto._ignore_left == 0  # all six were ignored, the seventh acked
+        assert sim.proto._boots == 1  # without a Reset
+    finally:
+        dev.close()
+
+
+def test_device_ignoring_gotoconfig_forever_is_reset():
+    clock = VirtualClock()
+    settings = SimSettings(boot_mode="measurement", ignore_gotoconfig=10_000)
+    dev = open_loop_device("stubborn", settings, clock=clock, bauds=(921600,))
+    try:
+        assert dev.identity.product_code.startswith("MTi")
+        assert dev.simulator.proto._boots == 2  # the handshake fell back to Reset
+    finally:
+        dev.close()
+
+
+def test_baud_rate_detection():
+    """At the wrong rates the host reads noise (or nothing) and moves on; at 460800 it is
+    answered: found after 115200, 921600 and 2000000 were probed, within 0.25 s each."""
+    from devices.plugins.xsens_device import STANDARD_BAUDS
+
+    clock = VirtualClock()
+    settings = SimSettings(baud=460800, boot_mode="measurement")
+    dev = open_loop_device("slow", settings, clock=clock, bauds=STANDARD_BAUDS)
+    try:
+        assert dev.baud == 460800
+        assert clock.now() - 1000.0 < 4 * 0.25 + 0.5
+    finally:
+        dev.close()
+
+
+def test_refuses_a_configuration_the_device_changed():
+    clock = VirtualClock()
+    dev = open_loop_device("odd", SimSettings(boot_mode="config"), clock=clock)
+    try:
+        with pytest.raises(DeviceError, match="different output configuration"):
+            dev.configure(StreamConfig(rate_hz=300))
+        with pytest.raises(DeviceError, match="not supported"):
+            dev.configure(StreamConfig(rate_hz=100, outputs=("euler_magic",)))
     finally:
         dev.close()
 
@@ -205,3 +257,39 @@ def test_loop_link_is_a_port_that_can_vanish():
     with pytest.raises(OSError, match="replugged"):
         t.read(0.1)  # the old handle is stale after a replug, as with a real port
     assert LoopTransport(link, clock).read(0.0) == b""
+
+
+def test_an_answer_that_arrived_by_the_deadline_counts():
+    """A host busy elsewhere past the handshake's 0.25 s probe (here: for 0.3 s right after
+    each message it sends, while the device answers) still finds the device: what arrived by
+    the deadline is read before the handshake gives up. (Under load the pty tests saw "no
+    answer from the device" from this: the check of the deadline came before the read.)"""
+    from devices.plugins.xsens_device import XsensDevice
+    from devices.sim import SimulatedMTi
+
+    clock = VirtualClock()
+    link = LoopLink("busy-host")
+    sim = SimulatedMTi("busy-host", SimSettings(boot_mode="config"), start=False, link=link,
+                       clock=clock.now)  # fmt: skip
+    clock.attach(sim)
+
+    class BusyHost(LoopTransport):
+        sent = False
+
+        def write(self, data: bytes) -> None:
+            super().write(data)
+            self.sent = True
+
+        def read(self, timeout: float) -> bytes:
+            if self.sent:  # descheduled after sending: the device answers meanwhile
+                self.sent = False
+                clock.advance(0.3)
+                return b""
+            return super().read(timeout)
+
+    dev = XsensDevice(BusyHost(link, clock), name="busy-host", address=link.path,
+                      plugin_name="sim-loop", bauds=None, clock_ns=clock.now_ns)  # fmt: skip
+    try:
+        assert dev.identity.product_code.startswith("MTi")
+    finally:
+        dev.close()
