@@ -144,6 +144,10 @@ class Device(abc.ABC):
     plugin_name: str = ""
     started_wall_ns: int | None = None
     started_mono_ns: int | None = None
+    #: the host clock of the receive times when it is not the machine's monotonic clock (a
+    #: simulator on a ``devices.sim.loop.VirtualClock``); whoever records the device must then
+    #: run on it too. None: ``time.monotonic_ns``.
+    host_clock: Any = None
 
     @property
     @abc.abstractmethod

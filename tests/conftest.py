@@ -44,3 +44,23 @@ def cli(capsys):
         return subprocess.CompletedProcess(list(args), rc, out, err)
 
     return run
+
+
+@pytest.fixture
+def virtual_sims(monkeypatch):
+    """Every ``sim:`` device opened in this test (``armtrack record --sim``, ``calibrate
+    --sim`` through the ``cli`` fixture) runs on one fresh virtual clock and an in-memory link
+    (``devices.sim.loop``), and so do the recorder and the session writer that record it
+    (``app.recording.clock.recording_clock``): the command as users drive it, with only the
+    port and the passing of time virtual. Returns the environment for a subprocess that should
+    do the same (``ARMTRACK_SIM_CLOCK=virtual``)."""
+    import os
+
+    from devices.plugins import sim
+    from devices.sim.loop import VirtualClock
+
+    monkeypatch.setenv(sim.CLOCK_ENV, "virtual")
+    # the host reads every 4 ms (as the simulator's own thread steps with bursts): a quarter
+    # of the wake-ups of the default 1 ms tick, so a calibration takes a few seconds
+    monkeypatch.setattr(sim, "_shared", {"clock": VirtualClock(tick_s=0.004)})
+    return dict(os.environ)

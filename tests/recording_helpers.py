@@ -48,9 +48,7 @@ def _record(
         )
         for seg, dev in devices.items():
             writer.add_opened_device(seg, dev)
-        rec = Recorder(writer, devices, status_out=None, **on_clock)
-        if clock is not None:
-            clock.hold()  # from here on the recorder's loop moves the time
+        rec = Recorder(writer, devices, status_out=None, **on_clock)  # it holds the clock
         for dev in devices.values():
             dev.start()
         writer.start_trial("trial1")

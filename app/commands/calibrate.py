@@ -41,6 +41,7 @@ from app.commands._replay import (
 )
 from app.errors import UserError
 from app.recording.addresses import split_bus
+from app.recording.clock import recording_clock
 from app.recording.recorder import Recorder, RecordingStopped
 from app.recording.session_writer import SessionWriter, make_session_folder, session_write_errors
 from app.recording.tap import LiveSamples
@@ -351,6 +352,7 @@ def run(args: argparse.Namespace) -> int:
     # with --json, stdout holds the JSON object only: the conversation goes to stderr
     ui_out = sys.stderr if args.json else sys.stdout
     devices = _open_devices(args)
+    clock = recording_clock(devices.values())  # simulators on a virtual clock: theirs
     writer = rec = view = None
     clean, reason = False, "error"
     result = cal = None
@@ -365,6 +367,7 @@ def run(args: argparse.Namespace) -> int:
                 side=args.side,
                 software_version=__version__,
                 time_scale=args.sim_speed if args.sim else time_scale,
+                clock=clock,
             )
         if resume is not None:
             ids = {seg: d.identity.device_id for seg, d in devices.items()}
@@ -380,13 +383,13 @@ def run(args: argparse.Namespace) -> int:
                     "done with, placed as they were",
                     file=sys.stderr,
                 )
-        live = LiveSamples()
+        live = LiveSamples(clock=clock)
         tees = {}
         for seg, dev in devices.items():
             writer.add_opened_device(seg, dev)
             tees[seg] = live.tee(seg, dev)
         ui = TerminalUI(out=ui_out)
-        rec = Recorder(writer, tees, status_out=None, on_event=ui.print)
+        rec = Recorder(writer, tees, status_out=None, on_event=ui.print, clock=clock)
         live.poller = rec.poll
         listeners: list[Any] = []
         subject_sim = None

@@ -63,6 +63,7 @@ from app.commands._record.view import open_view
 from app.commands._replay import REPLAY_ENDED, replay_time_scale
 from app.commands.calibrate import calibrate_before_trials, check_guide_arguments
 from app.errors import UserError
+from app.recording.clock import recording_clock
 from app.recording.recorder import Recorder, RecordingStopped
 from app.recording.session_writer import SessionWriter, make_session_folder, session_write_errors
 from app.recording.tap import LiveSamples
@@ -123,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
             inlets = LslInletRecorder(None, args.lsl_in)
             inlets.resolve()
     devices, masters = open_devices(args)
+    clock = recording_clock(devices.values())  # simulators on a virtual clock: theirs
     writer = None
     rec = None
     view = None
@@ -137,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
                 software_version=__version__,
                 task=task,
                 time_scale=time_scale,
+                clock=clock,
             )
             for key, dev in devices.items():
                 if key in masters:  # one raw log, one session.json entry per segment
@@ -154,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
                     writer.folder, args.calibration
                 )
                 writer.save()
-        live = LiveSamples() if args.calibrate else None
+        live = LiveSamples(clock=clock) if args.calibrate else None
         recorded = {s: live.tee(s, d) for s, d in devices.items()} if live else devices
         if view_target:
             view = open_view(view_target, args, writer, devices, calibration)
@@ -181,7 +184,8 @@ def run(args: argparse.Namespace) -> int:
         if inlets is not None:
             inlets.writer = writer
             inlets.start()
-        rec = Recorder(writer, recorded, status_out=sys.stderr)  # not the import-time default
+        # status to sys.stderr as it is now, not the import-time default
+        rec = Recorder(writer, recorded, status_out=sys.stderr, clock=clock)
         interactive = args.duration is None
         panel = []
         if view is not None:

@@ -89,10 +89,13 @@ class Recorder:
         clock: Clock = SYSTEM_CLOCK,
     ):
         """``clock``: host time of the polling, status and reconnects (default the machine's;
-        the session writer's and the devices' receive times must be on the same clock)."""
+        the session writer's and the devices' receive times must be on the same clock). The
+        thread that makes the recorder runs it: it holds the clock (``Clock.hold``), so make
+        the recorder before starting the devices."""
         self.writer = writer
         self.devices = devices
         self.clock = clock
+        clock.hold()
         now = self._now()
         self.status = {
             seg: DeviceStatus(seg, dev.name, last_data_mono=now, _rate_t=now)

@@ -75,14 +75,15 @@ class VirtualClock:
     holder itself runs free (``dev.stop()``, ``dev.reconnect()`` move the time as they wait).
 
     ``monotonic_ns``, ``time_ns`` and ``wait`` make it the clock of the recorder and the session
-    writer too (``app.recording.clock.Clock``); its wall clock is ``wall0_ns`` at ``t0_s``.
+    writer too (``app.recording.clock.Clock``); its wall clock is ``wall0_ns`` (default: the
+    machine's wall clock when it was made) at ``t0_s``.
     """
 
     def __init__(self, t0_s: float = 1000.0, tick_s: float = 0.001, *,
-                 wall0_ns: int = 1_780_000_000_000_000_000):  # fmt: skip
+                 wall0_ns: int | None = None):  # fmt: skip
         self._t = float(t0_s)
         self._t0 = float(t0_s)
-        self.wall0_ns = int(wall0_ns)
+        self.wall0_ns = time.time_ns() if wall0_ns is None else int(wall0_ns)
         self.tick_s = float(tick_s)
         self._cond = threading.Condition(threading.RLock())
         self._sims: list[SimulatedMTi] = []
@@ -165,7 +166,11 @@ class VirtualClock:
         return True
 
     def _settle(self, real_timeout_s: float) -> None:
-        if not self._cond.wait_for(self._quiet, real_timeout_s):
+        # in short slices: a thread that ends (a reader whose port vanished) notifies no one
+        end = time.monotonic() + real_timeout_s
+        while not self._cond.wait_for(self._quiet, 0.01):
+            if time.monotonic() < end:
+                continue
             busy = [th.name for i, th in self._threads.items() if i not in self._parked]
             raise RuntimeError(f"virtual clock at {self._t} s: threads still busy: {busy}")
 
@@ -416,6 +421,10 @@ def open_loop_device(
     handshake_timeout: float = 2.0,
     os_delay_ms: float = 0.0,
     bauds: tuple[int, ...] | None = None,
+    label: str | None = None,
+    device_class: Any = None,
+    address: str | None = None,
+    plugin_name: str = "sim-loop",
 ) -> XsensDevice:
     """A simulated device on an in-memory link, opened and handshaken like a real one.
 
@@ -424,7 +433,10 @@ def open_loop_device(
     ``clock``'s, the host seeing each delivery ``os_delay_ms`` (exponential mean)
     late; ``.simulator`` is the ``SimulatedMTi`` / ``SimulatedMaster`` (faults, truth).
     ``bauds``: the baud rates the host tries, as over a serial port (None: the link has no
-    baud rate; with rates, a host at the wrong one reads noise, as from a real port).
+    baud rate; with rates, a host at the wrong one reads noise, as from a real port);
+    ``label``: the device's name (default ``name``); ``device_class``: an ``XsensDevice``
+    subclass to open, ``address`` and ``plugin_name`` what it says it is (the sim plugin's).
+    ``host_clock`` of the device is ``clock``.
     Closing the device stops nothing else: the simulator has no thread.
     """
     link = LoopLink(name)
@@ -441,15 +453,17 @@ def open_loop_device(
     def reopen() -> LoopTransport:
         return LoopTransport(link, clock, os_delay_ms=os_delay_ms, seed=seed)
 
-    device_class: Any = XbusMasterDevice if sensors else XsensDevice
-    return device_class(
+    device_class: Any = device_class or (XbusMasterDevice if sensors else XsensDevice)
+    dev = device_class(
         reopen(),
-        name=name,
-        address=link.path,
-        plugin_name="sim-loop",
+        name=label or name,
+        address=address or link.path,
+        plugin_name=plugin_name,
         bauds=bauds,
         handshake_timeout=handshake_timeout,
         reopen=reopen,
         simulator=sim,
         clock_ns=clock.now_ns,
     )
+    dev.host_clock = clock
+    return dev

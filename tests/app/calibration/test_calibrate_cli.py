@@ -1,8 +1,13 @@
-"""``armtrack calibrate`` end to end: simulated devices on ptys, the simulated subject, and the
+"""``armtrack calibrate`` end to end: simulated devices, the simulated subject, and the
 interactive flow driven through a real pseudo-terminal (keys without Enter, as a user types).
 
-These run in real time (the devices stream at 100 Hz like hardware), with 2 repetitions per step
-to keep them short (about 30-45 s each).
+The simulated devices, the recorder and the session writer run on the virtual clock
+(``virtual_sims`` in tests/conftest.py: in-memory links, no pty): the scripted runs go through
+``app.cli.main`` in-process, faster than real time and the same on a loaded machine; the
+interactive flow is a child process on a real terminal (the keys are the point), its devices on
+the virtual clock too. Over ptys in real time these failed by chance under load: a simulator
+thread starved of the CPU for longer than the guide's 1 s of silence ("the IMU went silent",
+a step redone) or than the handshake's probe ("no answer from the device").
 """
 
 from __future__ import annotations
@@ -10,7 +15,6 @@ from __future__ import annotations
 import itertools
 import json
 import re
-import subprocess
 import sys
 from pathlib import Path
 
@@ -19,12 +23,11 @@ import pytest
 
 from app.calibration.file import load_calibration
 from tests.pty_helpers import PtyProcess, session_folder
-from tests.recording_helpers import REPO, calibrate_sim, run_cli
-
-pytestmark = pytest.mark.realtime  # the guided calibration on simulated devices streaming over ptys
+from tests.recording_helpers import REPO
 
 
-def test_interactive_flow_in_a_terminal(tmp_path):
+@pytest.mark.realtime  # a child process on a pseudo-terminal, keys typed after what it printed
+def test_interactive_flow_in_a_terminal(tmp_path, virtual_sims):
     p = PtyProcess(
         [sys.executable, "-m", "app", "calibrate", "--sim", "--reps", "2", "--out", str(tmp_path)],
         cwd=REPO,
@@ -74,11 +77,11 @@ def test_interactive_flow_in_a_terminal(tmp_path):
     assert (folder / "forearm.mtb").stat().st_size > 0
 
 
-def test_scripted_json_run_recovers_the_true_rotations(tmp_path):
+def test_scripted_json_run_recovers_the_true_rotations(tmp_path, cli, virtual_sims):
     save = tmp_path / "subject.json"
-    res = calibrate_sim(
-        "--json", "--reps", "2", "--sim-bad", "forearm:small",
-        "--out", str(tmp_path / "rec"), "--save", str(save), timeout=240,
+    res = cli(
+        "calibrate", "--sim", "--yes", "--json", "--reps", "2", "--sim-bad", "forearm:small",
+        "--out", tmp_path / "rec", "--save", save,
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     doc = json.loads(res.stdout)  # stdout holds the JSON object only
@@ -125,10 +128,9 @@ def test_bad_options_give_one_line(tmp_path, capsys, args, message):
     assert not list(tmp_path.iterdir())  # nothing written
 
 
-def test_record_starts_with_the_calibration(tmp_path):
-    res = run_cli(
-        "record", "--sim", "--calibrate", "--reps", "1", "--duration", "1", "--out", str(tmp_path),
-        timeout=240, stdin=subprocess.DEVNULL,
+def test_record_starts_with_the_calibration(tmp_path, cli, virtual_sims):
+    res = cli(
+        "record", "--sim", "--calibrate", "--reps", "1", "--duration", "1", "--out", tmp_path
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     folder = Path(res.stdout.strip().splitlines()[-1])
@@ -144,7 +146,7 @@ def test_record_starts_with_the_calibration(tmp_path):
     assert load_calibration(folder).complete
 
 
-def test_sim_speed_session_is_marked_and_processes_like_the_guide(tmp_path):
+def test_sim_speed_session_is_marked_and_processes_like_the_guide(tmp_path, cli, virtual_sims):
     """``--sim-speed 5``: the session says ``time_scale`` 5, its trials hold the frames the
     devices sent during them (rate × simulated duration), and calibrating again from the
     session's trials, as ``armtrack process`` does, gives the guide's rotations."""
@@ -152,8 +154,9 @@ def test_sim_speed_session_is_marked_and_processes_like_the_guide(tmp_path):
     from app.session.reader import load_session
     from app.session.timeline import load_session_meta, load_streams
 
-    res = calibrate_sim(
-        "--json", "--reps", "2", "--sim-speed", "5", "--out", str(tmp_path / "rec"), timeout=240
+    res = cli(
+        "calibrate", "--sim", "--yes", "--json", "--reps", "2", "--sim-speed", "5",
+        "--out", tmp_path / "rec",
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     doc = json.loads(res.stdout)

@@ -2,9 +2,13 @@
 
 In-process: ``run_guide`` on the virtual devices of test_calibration_guide.py, with SIGINT sent
 to this process once the first step is accepted. End to end: ``armtrack calibrate`` and
-``armtrack record --calibrate`` on the simulated devices (real ptys), with SIGINT sent to the
-child once it says the first step was accepted, and Ctrl-C typed on the terminal of an
-interactive ``armtrack calibrate``; each run takes 5-10 s.
+``armtrack record --calibrate`` in a child process (the signal is the point), with SIGINT sent
+to it once it says the first step was accepted, and Ctrl-C typed on the terminal of an
+interactive ``armtrack calibrate``; each run takes 5-10 s. The child's simulated devices,
+recorder and session writer run on the virtual clock (``ARMTRACK_SIM_CLOCK=virtual``,
+``virtual_sims`` in tests/conftest.py): over ptys in real time a simulator thread starved by the
+machine's load looked like an IMU gone silent (a step redone, so no "Accepted" where the test
+sent Ctrl-C) or, during the handshake, like no device at all ("no answer").
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from app.calibration.file import load_calibration
 from app.calibration.run import run_guide
 from tests.app.calibration.test_calibration_guide import QuietUI, make_run
 
-pytestmark = pytest.mark.realtime  # Ctrl-C and SIGTERM sent to a running guide, over ptys
+pytestmark = pytest.mark.realtime  # Ctrl-C and SIGTERM sent to a running guide and a child
 
 ROOT = Path(__file__).resolve().parents[3]
 ACCEPTED = "Accepted: Forearm pronation/supination"
@@ -197,7 +201,7 @@ def _ctrl_c_lines(text: str) -> list[str]:
     return [ln for ln in text.splitlines() if "Ctrl-C" in ln]
 
 
-def test_calibrate_ctrl_c_keeps_the_accepted_step(tmp_path):
+def test_calibrate_ctrl_c_keeps_the_accepted_step(tmp_path, virtual_sims):
     child = Child(
         ["calibrate", "--sim", "--yes", "--json", "--reps", "1", "--sim-speed", "3",
          "--out", str(tmp_path)]
@@ -216,7 +220,7 @@ def test_calibrate_ctrl_c_keeps_the_accepted_step(tmp_path):
     _check_session(folder)
 
 
-def test_calibrate_sigterm_keeps_the_accepted_step_too(tmp_path):
+def test_calibrate_sigterm_keeps_the_accepted_step_too(tmp_path, virtual_sims):
     """A stop request (SIGTERM: a process manager, a closing session) during the guide quits it
     like q, as Ctrl-C does, instead of discarding the accepted steps."""
     child = Child(
@@ -234,7 +238,7 @@ def test_calibrate_sigterm_keeps_the_accepted_step_too(tmp_path):
     _check_session(Path(doc["session"]), by="a stop request (SIGTERM)")
 
 
-def test_record_calibrate_ctrl_c_keeps_the_step_and_records_no_trials(tmp_path):
+def test_record_calibrate_ctrl_c_keeps_the_step_and_records_no_trials(tmp_path, virtual_sims):
     child = Child(
         ["record", "--sim", "--calibrate", "--reps", "1", "--duration", "1", "--out", str(tmp_path)]
     )
@@ -254,7 +258,7 @@ def test_record_calibrate_ctrl_c_keeps_the_step_and_records_no_trials(tmp_path):
     assert "sync" in session  # the end of a normal record run (time-sync report) was reached
 
 
-def test_ctrl_c_key_in_a_terminal(tmp_path):
+def test_ctrl_c_key_in_a_terminal(tmp_path, virtual_sims):
     """The key itself: Ctrl-C typed on the child's controlling terminal (the guide's cbreak
     mode keeps the terminal's SIGINT), after one step accepted by hand."""
     import fcntl

@@ -1,10 +1,13 @@
-"""Sensors behind one (simulated) Xbus Master: recorded over a pty, read back, aligned.
+"""Sensors behind one (simulated) Xbus Master: recorded, read back, aligned.
 
 One in-process recording (``SessionWriter.add_master`` + ``Recorder``, as ``armtrack record``
 does it) of a simulated master with two sensors (+40 ppm clock, 16 ms FTDI-like bursts, latency
 spikes, its frame counter wrapping after 2.5 s, a still upper arm and a forearm turning at
 1 rad/s about z), and one CLI recording (``armtrack record --sim --sim-master``). The bad
-mappings are refused by ``app.cli.main`` in-process with one line.
+mappings are refused by ``app.cli.main`` in-process with one line. Everything runs on the
+virtual clock (``devices.sim.loop``: in-memory links; the recorder and session writer on the
+same clock), so it is the same on a loaded machine; the master over a real serial port is the
+xsens-serial path, tested on ptys in tests/devices/plugins.
 """
 
 from __future__ import annotations
@@ -12,7 +15,6 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-import time
 
 import numpy as np
 import pytest
@@ -28,10 +30,8 @@ from app.session.sync import compute_session_sync, session_device_syncs
 from devices.base import StreamConfig, open_device
 from devices.errors import DeviceError
 from devices.sim import Motion, StillMotion
+from devices.sim.loop import VirtualClock
 from devices.xbus import MID
-from tests.recording_helpers import run_cli
-
-pytestmark = pytest.mark.realtime  # records a simulated Xbus Master over a pty
 
 RATE = 100
 COUNTER_START = 65536 - 250  # wraps 2.5 s into the recording
@@ -47,8 +47,10 @@ def _turning(t: np.ndarray) -> Motion:
 def recorded(tmp_path_factory):
     """(session, truth per bus id, bytes the simulator wrote after the start)."""
     out = tmp_path_factory.mktemp("master")
+    clock = VirtualClock()
     dev = open_device(
         "sim:box",
+        clock=clock,
         sensors=2,
         motions=[StillMotion(), _turning],
         boot_mode="config",
@@ -65,7 +67,11 @@ def recorded(tmp_path_factory):
         applied = dev.configure(StreamConfig(rate_hz=RATE))
         assert "sample_time_fine" not in applied.outputs  # a master has none
         writer = SessionWriter(
-            make_session_folder(out, "M01"), subject="M01", side="right", software_version="t"
+            make_session_folder(out, "M01"),
+            subject="M01",
+            side="right",
+            software_version="t",
+            clock=clock,
         )
         writer.add_master("master-1", dev, {"upper": 1, "forearm": 2})
         link = dev.simulator.link
@@ -77,12 +83,12 @@ def recorded(tmp_path_factory):
             return n
 
         link.write = tap
-        rec = Recorder(writer, {"master-1": dev}, status_out=None)
+        rec = Recorder(writer, {"master-1": dev}, status_out=None, clock=clock)  # holds it
         dev.start()
         writer.start_trial("trial1")
         rec.run(SECONDS)
         writer.end_trial()
-        time.sleep(0.1)
+        clock.run_for(0.1)
         rec.poll()
         rec.close()
         truth = {b: dev.simulator.truth(b) for b in (1, 2)}
@@ -93,7 +99,8 @@ def recorded(tmp_path_factory):
 
 
 def test_master_protocol_lists_its_sensors_and_refuses_mtdata2():
-    dev = open_device("sim:m2", sensors=3, boot_mode="config")
+    clock = VirtualClock()
+    dev = open_device("sim:m2", sensors=3, boot_mode="config", clock=clock)
     try:
         assert dev.identity.product_code == "XM-B-XB3"
         assert [s.bus_id for s in dev.sensors] == [1, 2, 3]
@@ -105,11 +112,12 @@ def test_master_protocol_lists_its_sensors_and_refuses_mtdata2():
         # the frame counter counts sample periods: time in configuration mode between two
         # measurements shows as missing counters, never as a jump of time the counter hides
         dev.configure(StreamConfig(rate_hz=RATE))
+        clock.hold()
         for _ in range(2):
             dev.start()
-            time.sleep(0.3)
+            clock.run_for(0.3)
             dev.stop()
-            time.sleep(0.2)
+            clock.run_for(0.2)
         t = dev.simulator.truth(3)
         steps = np.diff(t["counter"])
         assert np.array_equal(steps, np.rint(np.diff(t["device_s"]) * RATE))
@@ -185,9 +193,13 @@ def test_counter_wraps_and_sensors_are_aligned_exactly(recorded):
         assert report[seg]["alignment_uncertainty_ms"] == 0.0 and report[seg]["gaps"] == 0
 
 
-def test_cli_records_a_simulated_master_through_a_disconnect(tmp_path, cli):
-    r = run_cli(
-        "record", "--sim", "--sim-master", "--duration", "2", "--out", str(tmp_path),
+def test_cli_records_a_simulated_master_through_a_disconnect(tmp_path, cli, virtual_sims):
+    """In-process on the virtual clock (``virtual_sims``): the unplugged port, the reconnect
+    retries every 0.5 s and the handshake again all happen in virtual time, so the master is
+    back within the 2 s however loaded the machine (over a pty in real time the reconnect's
+    handshake could miss the end of the recording, or fail)."""
+    r = cli(
+        "record", "--sim", "--sim-master", "--duration", "2", "--out", tmp_path,
         "--sim-motion", "still", "--sim-fault", "upper:disconnect@0.8:0.3",
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
