@@ -235,6 +235,13 @@ class CausalClock:
     at most), so each update is cheap. After a clock reset or a long gap it starts a new
     segment, keeping the previous drift as the prior slope until the new one has
     ``min_span_s`` of data.
+
+    Host times follow device times: when a batch that arrived faster than all before lowers the
+    model (early on, or after a loaded host delayed the first reads), its first frames would map
+    before frames of earlier batches with smaller device times; they get the latest such host
+    time instead (within a clock segment a later sample cannot have been taken earlier). A live
+    view or an LSL stream thus never shows two samples in swapped order. (A frame that arrives
+    out of order, with a device time before one already seen, keeps its own time.)
     """
 
     def __init__(
@@ -257,6 +264,7 @@ class CausalClock:
         self._last: tuple[float, float] | None = None
         self._prior = 0.0
         self.line: Line | None = None
+        self._floor: tuple[float, float] | None = None  # (latest device time, its host time)
 
     def update(self, device_t: np.ndarray, host_t: np.ndarray) -> np.ndarray:
         """Add frames (arrival order); returns their host times under the updated model."""
@@ -278,13 +286,25 @@ class CausalClock:
             if seg[a] > 0 or self.line is None:
                 self._new_segment()
             self._add(d[a:b], h[a:b])
-            out[a:b] = self.to_host(d[a:b])
+            out[a:b] = self._monotone(d[a:b], self.to_host(d[a:b]))
         return out
+
+    def _monotone(self, d: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """``t`` (host times of device times ``d`` under the current line) raised to the host
+        time returned for the latest earlier device time of this segment."""
+        if self._floor is not None:
+            d0, t0 = self._floor
+            t = np.where(d > d0, np.maximum(t, t0), t)
+        k = int(np.argmax(d))
+        if self._floor is None or d[k] > self._floor[0]:
+            self._floor = (float(d[k]), float(t[k]))
+        return t
 
     def _new_segment(self) -> None:
         if self.line is not None:
             self._prior = self.line.slope
         self.segment_index += 1
+        self._floor = None
         self._hx = np.zeros(0)
         self._hr = np.zeros(0)
         self.line = None

@@ -219,6 +219,23 @@ def test_causal_clock_follows_reset_and_keeps_prior_drift():
     assert abs(c.drift_ppm - 40) < 2.0  # 80 s after the reset
 
 
+def test_causal_clock_times_never_go_back():
+    """A first batch delayed by a loaded host (50 ms), then one that arrives at once: the model
+    drops by 49 ms, more than the 10 ms between samples, and the first frames of the second
+    batch would map before the last of the first (the live view then showed two samples
+    swapped). They get the last time returned instead; later frames follow the new model."""
+    c = CausalClock()
+    d1, d2 = np.arange(10) * 0.01, 0.1 + np.arange(10) * 0.01
+    t1 = c.update(d1, d1 + 0.050)
+    t2 = c.update(d2, d2 + 0.001)
+    t = np.concatenate((t1, t2))
+    assert np.all(np.diff(t) >= 0)
+    assert t2[0] == t1[-1]  # held, not moved back
+    assert t2[-1] == pytest.approx(d2[-1] + 0.001, abs=1e-9)  # the new model once it is later
+    # the unclamped model would have gone back
+    assert c.to_host(d2[0]) < t1[-1] - 0.01
+
+
 def test_hardware_sync_pulses():
     """a emits a SyncOut pulse every 0.5 s; b has huge receive jitter (a wireless link)."""
     rng = np.random.default_rng(8)
