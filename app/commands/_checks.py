@@ -18,6 +18,7 @@ from app.recording.session_writer import check_subject_code
 from app.segments import SEGMENTS
 
 __all__ = [
+    "add_subject_side_arguments",
     "check_out_folder",
     "check_segments",
     "check_side",
@@ -26,6 +27,18 @@ __all__ = [
 ]
 
 MAX_TRIAL_NAME = 100
+
+
+def add_subject_side_arguments(p: argparse.ArgumentParser) -> None:
+    """``--subject`` and ``--side`` of ``armtrack record`` and ``armtrack calibrate`` (checked by
+    :func:`check_subject` and :func:`check_side`)."""
+    p.add_argument("--subject", help="subject code (no names); default SIM01 with --sim")
+    p.add_argument(
+        "--side",
+        choices=("left", "right"),
+        help="the arm the sensors are on: required for real devices (with --sim: right, "
+        "and it says so)",
+    )
 
 
 def check_subject(args: argparse.Namespace) -> str:

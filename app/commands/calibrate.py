@@ -27,6 +27,7 @@ from app.calibration.session import Resume, load_resume, run_session_calibration
 from app.calibration.steps import DEFAULT_REPETITIONS, STEP_KEYS
 from app.calibration.terminal_ui import TerminalUI, format_result
 from app.commands._checks import (
+    add_subject_side_arguments,
     check_out_folder,
     check_segments,
     check_side,
@@ -60,13 +61,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--upper", metavar="PORT", help="port (or address) of the upper-arm IMU")
     p.add_argument("--forearm", metavar="PORT", help="port (or address) of the forearm IMU")
     p.add_argument("--sim", action="store_true", help="use two simulated devices and subject")
-    p.add_argument("--subject", help="subject code (no names); default SIM01 with --sim")
-    p.add_argument(
-        "--side",
-        choices=("left", "right"),
-        help="the arm the sensors are on: required for real devices (with --sim: right, "
-        "and it says so)",
-    )
+    add_subject_side_arguments(p)
     p.add_argument("--out", type=Path, metavar="DIR", help="folder for sessions (recordings/)")
     p.add_argument("--rate", type=int, default=100, help="sample rate in Hz (default 100)")
     add_replay_argument(p)

@@ -6,6 +6,7 @@ import argparse
 import re
 from pathlib import Path
 
+from app.commands._checks import add_subject_side_arguments
 from app.commands._replay import add_replay_argument
 from app.commands.calibrate import add_guide_arguments
 from app.sim.motion import MOTIONS
@@ -87,13 +88,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--task", metavar="NAME", help='the task recorded, e.g. "eating" (stored in session.json)'
     )
-    p.add_argument("--subject", help="subject code (no names); default SIM01 with --sim")
-    p.add_argument(
-        "--side",
-        choices=("left", "right"),
-        help="the arm the sensors are on: required for real devices (with --sim: right, "
-        "and it says so)",
-    )
+    add_subject_side_arguments(p)
     p.add_argument(
         "--trial",
         action="append",
