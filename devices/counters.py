@@ -11,9 +11,14 @@ by the host receive times when they are given (the host clock tells how much tim
 even gaps longer than half a wrap unwrap correctly); otherwise the step is read as signed (in
 [-wrap/2, wrap/2)), so a late (out-of-order, e.g. retransmitted) frame gets its original,
 smaller value instead of being taken for a wrap.
+
+:func:`analyse_counter` is the one analysis of an unwrapped counter (gaps, missing values,
+duplicates, reordering), used by the time sync and by the decoder's ``counter_stats``.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -22,6 +27,8 @@ __all__ = [
     "SAMPLE_TIME_FINE_HZ",
     "STF_WRAP_32",
     "STF_WRAP_DAY",
+    "CounterAnalysis",
+    "analyse_counter",
     "signed_step",
     "unwrap",
     "unwrap_counter",
@@ -113,3 +120,53 @@ def unwrap_sample_time_fine(raw: np.ndarray, prev: tuple[int, int] | None = None
     d = d + np.where(d < -(modulus // 2), modulus, 0)
     out[sel] = start_un + np.cumsum(d)
     return out
+
+
+@dataclass(frozen=True)
+class CounterAnalysis:
+    """Gaps, duplicates and reordering of an unwrapped counter (one clock segment).
+
+    ``gaps``: number of runs of missing counter values; ``missing``: number of missing values;
+    ``duplicates``: frames whose counter value was already received; ``out_of_order``: frames
+    that arrived after a frame with a higher counter (e.g. wireless retransmissions) and were not
+    duplicates; ``gap_after``: for each gap the last counter value before it and ``gap_length``
+    the number of values missing there.
+    """
+
+    frames: int
+    gaps: int
+    missing: int
+    duplicates: int
+    out_of_order: int
+    gap_after: np.ndarray
+    gap_length: np.ndarray
+    backward_steps: int = 0
+
+
+def analyse_counter(unwrapped: np.ndarray) -> CounterAnalysis:
+    """Count gaps, duplicates and out-of-order frames of an unwrapped counter (arrival order)."""
+    c = np.asarray(unwrapped, dtype=np.int64)
+    n = int(c.size)
+    if n == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return CounterAnalysis(0, 0, 0, 0, 0, empty, empty, 0)
+    uniq, first = np.unique(c, return_index=True)
+    duplicates = n - int(uniq.size)
+    is_first = np.zeros(n, dtype=bool)
+    is_first[first] = True
+    prev_max = np.maximum.accumulate(c)
+    late = np.zeros(n, dtype=bool)
+    late[1:] = c[1:] < prev_max[:-1]
+    out_of_order = int(np.count_nonzero(late & is_first))
+    d = np.diff(uniq)
+    at = np.flatnonzero(d > 1)
+    return CounterAnalysis(
+        frames=n,
+        gaps=int(at.size),
+        missing=int((d[at] - 1).sum()),
+        duplicates=duplicates,
+        out_of_order=out_of_order,
+        gap_after=uniq[at],
+        gap_length=d[at] - 1,
+        backward_steps=int(np.count_nonzero(np.diff(c) < 0)),
+    )

@@ -1,7 +1,7 @@
 """Time synchronisation: put every device of a session on one host clock.
 
-Small modules: ``counters`` (gaps/duplicates/reordering, the SampleTimeFine wrap; the
-unwrapping itself is ``devices.counters``), ``devicetime``,
+Small modules: ``counters`` (the SampleTimeFine wrap; the unwrapping and the analysis of gaps,
+duplicates and reordering are ``devices.counters``), ``devicetime``,
 ``receive`` (receive times from the read log), ``envelope`` and ``clockmodel`` (lower-envelope
 clock models, causal and whole-recording), ``live`` (the causal model fed from a live stream),
 ``device`` (one device end to end), ``hwsync``
@@ -14,6 +14,8 @@ from devices.counters import (
     SAMPLE_TIME_FINE_HZ,
     STF_WRAP_32,
     STF_WRAP_DAY,
+    CounterAnalysis,
+    analyse_counter,
     unwrap,
 )
 from devices.timesync.clockmodel import (
@@ -24,12 +26,7 @@ from devices.timesync.clockmodel import (
     find_segments,
     fit_clock,
 )
-from devices.timesync.counters import (
-    CounterAnalysis,
-    analyse_counter,
-    detect_stf_wrap,
-    stf_wrap_for_product,
-)
+from devices.timesync.counters import detect_stf_wrap, stf_wrap_for_product
 from devices.timesync.device import DeviceSync, sync_device
 from devices.timesync.devicetime import device_time_s, estimate_rate_hz
 from devices.timesync.envelope import Line, fit_lower_envelope, lower_hull

@@ -6,14 +6,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from devices.counters import COUNTER_WRAP_16, SAMPLE_TIME_FINE_HZ, unwrap
-from devices.timesync.clockmodel import ClockModel, causal_host_times, find_segments, fit_clock
-from devices.timesync.counters import (
+from devices.counters import (
+    COUNTER_WRAP_16,
+    SAMPLE_TIME_FINE_HZ,
     CounterAnalysis,
     analyse_counter,
-    detect_stf_wrap,
-    stf_wrap_for_product,
+    unwrap,
 )
+from devices.timesync.clockmodel import ClockModel, causal_host_times, find_segments, fit_clock
+from devices.timesync.counters import detect_stf_wrap, stf_wrap_for_product
 from devices.timesync.devicetime import device_time_s, estimate_rate_hz
 from devices.timesync.report import SyncReport
 

@@ -1,4 +1,5 @@
-"""Gap statistics of a device's PacketCounter (the unwrapping itself is :mod:`devices.counters`).
+"""Gap statistics of a device's PacketCounter, as the decoder reports them (the unwrapping and the
+analysis itself are :mod:`devices.counters`).
 
 Wireless stations retransmit, so frames can arrive out of order: a late frame fills its hole in
 the counts of missing values and is counted as out of order.
@@ -9,6 +10,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+from devices.counters import analyse_counter
 
 __all__ = ["CounterStats", "counter_stats"]
 
@@ -39,18 +42,15 @@ def counter_stats(raw: np.ndarray, unwrapped: np.ndarray) -> CounterStats:
     raw = np.asarray(raw)
     sel = raw >= 0
     r = raw[sel]
-    u = np.asarray(unwrapped)[sel]
     if r.size == 0:
         return CounterStats(int(raw.size), None, None, 0, 0, 0, 0)
-    uniq = np.unique(u)
-    steps = np.diff(uniq)
-    holes = steps > 1
+    a = analyse_counter(np.asarray(unwrapped)[sel])
     return CounterStats(
         frames=int(raw.size),
         first=int(r[0]),
         last=int(r[-1]),
-        gaps=int(np.count_nonzero(holes)),
-        missing=int(np.sum(steps[holes] - 1)),
-        duplicates=int(u.size - uniq.size),
-        out_of_order=int(np.count_nonzero(np.diff(u) < 0)),
+        gaps=a.gaps,
+        missing=a.missing,
+        duplicates=a.duplicates,
+        out_of_order=a.backward_steps,
     )
