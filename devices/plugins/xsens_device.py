@@ -237,10 +237,7 @@ class XsensDevice(Device):
             if not last_look and now >= next_send:
                 self._send(MID.GoToConfig)
                 next_send = now + _GOTOCONFIG_INTERVAL_S
-            msgs = self._read_messages(parser, 0.0 if last_look else _READ_TIMEOUT_S)
-            if last_look and not any(m.mid == MID.GoToConfigAck for m in msgs):
-                return "alive" if seen or msgs else "silent"
-            for msg in msgs:
+            for msg in self._read_messages(parser, 0.0 if last_look else _READ_TIMEOUT_S):
                 if not seen:
                     seen = True
                     t_end = max(t_end, self._now_s() + self.handshake_timeout)
@@ -248,6 +245,8 @@ class XsensDevice(Device):
                     self._send(MID.WakeUpAck)
                 elif msg.mid == MID.GoToConfigAck:
                     return "config"
+            if last_look and self._now_s() >= t_end:
+                return "alive" if seen else "silent"
 
     def handshake(self) -> None:
         """Bring the device into configuration mode and read its identity."""
