@@ -53,8 +53,9 @@ from app import __version__
 from app.calibration.file import Calibration, calibration_mismatches, load_calibration
 from app.errors import UserError
 from app.processing.calibration_phases import calibration_phases
+from app.processing.derived import heading_correction_deg, rms, xsens_segment_estimate
 from app.processing.exposure import session_exposure
-from app.processing.results import (
+from app.processing.model import (
     CalibrationResult,
     DeviceSignals,
     ElbowAngles,
@@ -63,12 +64,9 @@ from app.processing.results import (
     SessionInfo,
     Step,
     TrialResult,
-    heading_correction_deg,
-    input_fingerprint,
-    rms,
-    write_results,
-    xsens_segment_estimate,
 )
+from app.processing.results_write import write_results
+from app.processing.stale import input_fingerprint
 from app.processing.windowed import RunEstimate, estimate_run
 from app.progress import Progress
 from app.segments import RESULT_SEGMENT, SEGMENTS

@@ -31,6 +31,7 @@ called ``processed`` always holds a complete set; the reader checks the manifest
 
 from __future__ import annotations
 
+from app.processing import model as _model
 from app.processing.derived import (
     constraint_held,
     heading_correction_deg,
@@ -40,18 +41,7 @@ from app.processing.derived import (
     xsens_segment_estimate,
 )
 from app.processing.folder import FORMAT_VERSION, RESULTS_DIRNAME, results_dir, trial_file_stem
-from app.processing.model import (
-    ANGLES,
-    SEGMENTS,
-    CalibrationResult,
-    DeviceSignals,
-    ElbowAngles,
-    Estimate,
-    ProcessedSession,
-    SessionInfo,
-    Step,
-    TrialResult,
-)
+from app.processing.model import *  # noqa: F403  (the data model: every name of model.__all__)
 from app.processing.report import render_report
 from app.processing.results_read import read_results
 from app.processing.results_write import write_results
@@ -66,20 +56,11 @@ from app.processing.tables import (
 )
 
 __all__ = [
-    "ANGLES",
+    *_model.__all__,
     "CSV_COLUMNS_DOC",
     "FORMAT_VERSION",
     "PARQUET_AFTER_S",
     "RESULTS_DIRNAME",
-    "SEGMENTS",
-    "CalibrationResult",
-    "DeviceSignals",
-    "ElbowAngles",
-    "Estimate",
-    "ProcessedSession",
-    "SessionInfo",
-    "Step",
-    "TrialResult",
     "constraint_held",
     "csv_columns",
     "heading_correction_deg",

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from app.processing.results import (
+from app.processing.model import (
     SEGMENTS,
     CalibrationResult,
     DeviceSignals,
