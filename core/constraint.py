@@ -92,6 +92,10 @@ class ArmParams:
 
     filter: FilterParams = field(default_factory=lambda: DEFAULT_PARAMS)
     heading_init_std_deg: float = 5.0  # "paper": std of the relative heading after the alignment
+    # "joint": prior mean of the carrying angle (valgus +, deg) in extension and at 135° flexion,
+    # linear in between: an adult elbow's valgus turning to varus (Morrey & Chao 1976)
+    carry_init_deg: float = 10.0
+    carry_flexed_deg: float = -5.0
     carry_init_std_deg: float = 15.0  # "joint": prior std of c0 (as an angle)
     carry_slope_init_std: float = 0.15  # "joint": prior std of c1 (sin γ per rad of flexion)
     carry_pron_init_std: float = 0.1  # "joint": prior std of c2 (sin γ per rad of pronation)
@@ -223,6 +227,20 @@ class ArmState:
         )
 
 
+def carry_prior_mean(params: ArmParams, nc: int) -> np.ndarray:
+    """(nc,) prior mean of the carrying-angle states (sin γ = c0 + c1 φ + c2 ρ + r, γ =
+    adduction = -carrying angle, φ flexion in rad): c0 from ``carry_init_deg`` (extension), c1
+    from the change to ``carry_flexed_deg`` at 135° flexion; the pronation slope and the motion
+    part start at 0."""
+    mean = np.zeros(nc)
+    ext = -math.sin(math.radians(params.carry_init_deg))
+    if nc >= 1:
+        mean[0] = ext
+    if nc >= 2:
+        mean[1] = (-math.sin(math.radians(params.carry_flexed_deg)) - ext) / math.radians(135.0)
+    return mean
+
+
 def initial_state(acc_u0, acc_f0, params: ArmParams, nc: int) -> ArmState:
     f = params.filter
     n = 16 + nc
@@ -241,7 +259,7 @@ def initial_state(acc_u0, acc_f0, params: ArmParams, nc: int) -> ArmState:
         np.stack([initial_quat(acc_u0), initial_quat(acc_f0)]),
         np.zeros((2, 3)),
         np.zeros((2, kern.N_MOVE)),
-        np.zeros(nc),
+        carry_prior_mean(params, nc),
         P,
     )
 

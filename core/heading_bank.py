@@ -132,6 +132,9 @@ class HeadingBank:
             math.sin(math.radians(params.carry_ou_std_deg)),
         ])  # fmt: skip
         self._carry_prior = np.diag(self._carry_std**2)
+        from core.constraint import carry_prior_mean
+
+        self._carry_mean = carry_prior_mean(params, 4)
 
     # --- seeding ---
     def seed(self, base, at: int, lineage: list | None = None) -> None:
@@ -166,7 +169,7 @@ class HeadingBank:
         std = self._carry_std[: c.size].copy()
         if c.size >= 4:
             std[3] = h.prm[kern.P_CARRY_OU_STD]  # the variant's own
-        return h.ll - 0.5 * float(np.sum((c / std) ** 2))
+        return h.ll - 0.5 * float(np.sum(((c - self._carry_mean[: c.size]) / std) ** 2))
 
     # --- running ---
     def run(self, acc: np.ndarray, gyr: np.ndarray, predict_first: bool):
@@ -237,7 +240,7 @@ class HeadingBank:
         base = h.state.copy()
         # the carrying estimates were learnt under the heading now in doubt: back to the prior
         nc = base.carry.size
-        base.carry[:] = 0.0
+        base.carry[:] = self._carry_mean[:nc]
         base.P[16:, :] = 0.0
         base.P[:, 16:] = 0.0
         base.P[16:, 16:] = self._carry_prior[:nc, :nc]

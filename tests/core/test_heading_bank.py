@@ -99,3 +99,30 @@ def test_offline_follows_the_winner_and_stays_finite(subject_trial):
                                          tr.fore.segment_quat)  # fmt: skip
     assert r.align_index == 0 and r.committed_index > 0
     assert np.sqrt(np.mean(err[1000:] ** 2)) < 5.0
+
+
+
+def test_the_carrying_angle_prior_is_the_anatomical_line():
+    """The prior mean of the carrying-angle states is the line through the valgus angle in
+    extension (``carry_init_deg``) and the angle at 135° flexion (``carry_flexed_deg``), in the
+    filter's convention sin γ = c0 + c1 φ (γ = adduction = -carrying angle); every filter of the
+    bank starts there and is scored against it, so while the data cannot tell the relative
+    heading (arm hanging, elbow nearly straight) the likeliest is the one with an ordinary elbow
+    rather than one with a straight one (the zero-mean prior of the previous release)."""
+    from core.constraint import JOINT_NC, carry_prior_mean, initial_state
+    from core.heading_bank import HeadingBank, Hypothesis
+
+    p = ArmParams(carry_init_deg=12.0, carry_flexed_deg=-6.0)
+    mean = carry_prior_mean(p, JOINT_NC)
+    sin_gamma = lambda flex_deg: mean[0] + mean[1] * np.radians(flex_deg)  # noqa: E731
+    assert sin_gamma(0.0) == pytest.approx(-np.sin(np.radians(12.0)), abs=1e-12)
+    assert sin_gamma(135.0) == pytest.approx(np.sin(np.radians(6.0)), abs=1e-12)
+    assert mean[2:].tolist() == [0.0, 0.0]  # pronation slope and motion part: zero mean
+    st = initial_state(np.array([0, 0, 9.81]), np.array([0, 0, 9.81]), p, JOINT_NC)
+    assert st.carry.tolist() == mean.tolist()
+    bank = HeadingBank(100.0, p, ArmFilter(100.0, method="joint", params=p).prm, JOINT_NC)
+    off = st.copy()
+    off.carry[0] += np.sin(np.radians(15.0))
+    at_mean, off_mean = (Hypothesis(s, 0.0, 0.0, [], bank.prm) for s in (st, off))
+    assert bank.score(at_mean) == pytest.approx(0.0, abs=1e-12)
+    assert bank.score(off_mean) < -0.4  # 15° off a 15° std: -½ (sin 15° / sin 15°)²

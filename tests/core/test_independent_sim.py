@@ -2,10 +2,13 @@
 written apart from core.armsim; its other subjects are kept for evaluation and never seen here).
 
 Relative orientation error of the forearm to the upper arm (RMS from 10 s on, every sample, true
-R_SF, √R 10°) of ``core.estimate_arm(method="joint")``. The bounds are the figures measured when
-the heading bank was introduced plus 10 % (the release before it: 42.5° / 34.9° online / offline
-on subject 0 eating, 48.6° / 102.6° on subject 3 eating, 20.9° / 5.7° and 24.2° / 4.9° on
-morning, from 1 s on); the issue's targets are 8° online and 6° offline for every trial.
+R_SF, √R 10°) of ``core.estimate_arm(method="joint")``. The bounds are the figures measured with
+the anatomical prior of the carrying angle (``ArmParams.carry_init_deg`` / ``carry_flexed_deg``)
+plus 10 %; with the zero-mean prior before it they were 2.63 / 1.02, 3.67 / 2.13, 3.17 / 1.24 and
+3.34 / 1.43 (online / offline; subject 0 eating, morning, subject 3 eating, morning), and in the
+release before the heading bank 42.5° / 34.9° on subject 0 eating, 48.6° / 102.6° on subject 3
+eating, 20.9° / 5.7° and 24.2° / 4.9° on morning (from 1 s on). The issue's targets are 8° online
+and 6° offline for every trial.
 """
 
 from __future__ import annotations
@@ -22,14 +25,14 @@ DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "indepen
 
 # (subject, task, offline): measured RMS (deg)
 MEASURED = {
-    (0, "eating", False): 2.63,
-    (0, "eating", True): 1.02,
-    (0, "morning", False): 3.67,
-    (0, "morning", True): 2.13,
-    (3, "eating", False): 3.17,
-    (3, "eating", True): 1.24,
-    (3, "morning", False): 3.34,
-    (3, "morning", True): 1.43,
+    (0, "eating", False): 2.43,
+    (0, "eating", True): 0.98,
+    (0, "morning", False): 3.47,
+    (0, "morning", True): 2.06,
+    (3, "eating", False): 3.01,
+    (3, "eating", True): 1.07,
+    (3, "morning", False): 3.47,
+    (3, "morning", True): 1.40,
 }
 
 
