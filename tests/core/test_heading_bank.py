@@ -101,7 +101,6 @@ def test_offline_follows_the_winner_and_stays_finite(subject_trial):
     assert np.sqrt(np.mean(err[1000:] ** 2)) < 5.0
 
 
-
 def test_the_carrying_angle_prior_is_the_anatomical_line():
     """The prior mean of the carrying-angle states is the line through the valgus angle in
     extension (``carry_init_deg``) and the angle at 135° flexion (``carry_flexed_deg``), in the
