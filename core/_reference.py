@@ -20,8 +20,9 @@ def _skew_free_tilt(g: float) -> np.ndarray:
     return np.array([[0.0, -g, 0.0], [g, 0.0, 0.0]])
 
 
-def reference_run(acc, gyr, dt, prm, method, q0, P0, nc=0):
-    """Filter (nseg, N, 3) segment signals from initial quaternions q0 (nseg, 4) and P0.
+def reference_run(acc, gyr, dt, prm, method, q0, P0, nc=0, carry0=None):
+    """Filter (nseg, N, 3) segment signals from initial quaternions q0 (nseg, 4), P0 and the
+    carrying-angle states carry0 (nc,; default zeros).
 
     Returns quaternions (nseg, N, 4), offsets (nseg, N, 3) and the adduction x_U·y_F (N,).
     """
@@ -44,7 +45,7 @@ def reference_run(acc, gyr, dt, prm, method, q0, P0, nc=0):
     lp = acc[:, 0].copy()
     rest = np.zeros(nseg)
     alpha = 1.0 - math.exp(-dt / kern.REST_LP_TAU)
-    carry = np.zeros(nc)
+    carry = np.zeros(nc) if carry0 is None else np.array(carry0, dtype=np.float64)
     P = P0.copy()
     out_q = np.zeros((nseg, nsamp, 4))
     out_b = np.zeros((nseg, nsamp, 3))

@@ -163,9 +163,10 @@ def estimate_arm(
     gyr = np.stack([to_segment_frame(ug, ru), to_segment_frame(fg, rf)])
     settled, realign, committed = -1, (), -1
     if offline:
-        out, psi, k, bank = _offline(acc, gyr, rate, code, adduction_std_deg, p)
+        out, psi, k, bank = _offline(acc, gyr, rate, code, adduction_std_deg, p, side)
     else:
-        filt = ArmFilter(rate, method=method, adduction_std_deg=adduction_std_deg, params=p)
+        filt = ArmFilter(rate, method=method, adduction_std_deg=adduction_std_deg, params=p,
+                         side=side)  # fmt: skip
         out = filt.update_batch(acc, gyr)
         psi, k = filt.relative_heading, (filt.align_at if filt.align_at is not None else -1)
         bank = filt.bank
@@ -198,7 +199,7 @@ def estimate_arm(
     )
 
 
-def _offline(acc, gyr, rate, code, adduction_std_deg, p: ArmParams):
+def _offline(acc, gyr, rate, code, adduction_std_deg, p: ArmParams, side: str):
     """Offline: filter forward, then RTS-smooth.
 
     "joint": the bank of heading hypotheses runs forward over the whole trial; the winner's
@@ -207,7 +208,7 @@ def _offline(acc, gyr, rate, code, adduction_std_deg, p: ArmParams):
     on the whole trial, then the constrained filter from sample 0.
     """
     if code == kern.METHOD_JOINT:
-        return _offline_joint(acc, gyr, rate, adduction_std_deg, p)
+        return _offline_joint(acc, gyr, rate, adduction_std_deg, p, side)
     prm = p.kernel_params(adduction_std_deg)
     psi, k = None, -1
     if code != kern.METHOD_NONE:
@@ -227,8 +228,9 @@ def _offline(acc, gyr, rate, code, adduction_std_deg, p: ArmParams):
     return fwd, psi, k, None
 
 
-def _offline_joint(acc, gyr, rate, adduction_std_deg, p: ArmParams):
-    filt = ArmFilter(rate, method="joint", adduction_std_deg=adduction_std_deg, params=p)
+def _offline_joint(acc, gyr, rate, adduction_std_deg, p: ArmParams, side: str):
+    filt = ArmFilter(rate, method="joint", adduction_std_deg=adduction_std_deg, params=p,
+                     side=side)  # fmt: skip
     filt.update_batch(acc, gyr)
     best = filt.bank.best
     prm = best.prm

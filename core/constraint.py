@@ -227,21 +227,25 @@ class ArmState:
         )
 
 
-def carry_prior_mean(params: ArmParams, nc: int) -> np.ndarray:
+def carry_prior_mean(params: ArmParams, nc: int, side: str = "right") -> np.ndarray:
     """(nc,) prior mean of the carrying-angle states (sin γ = c0 + c1 φ + c2 ρ + r, γ =
-    adduction = -carrying angle, φ flexion in rad): c0 from ``carry_init_deg`` (extension), c1
-    from the change to ``carry_flexed_deg`` at 135° flexion; the pronation slope and the motion
-    part start at 0."""
+    asin(x_U · y_F), φ flexion in rad): c0 from ``carry_init_deg`` (extension), c1 from the
+    change to ``carry_flexed_deg`` at 135° flexion; the pronation slope and the motion part start
+    at 0. On a right arm γ = -carrying angle; the filter runs on the arm's own segment frames, and
+    a left arm's x axes are mirrored and negated, so there γ = +carrying angle and the mean
+    changes sign."""
     mean = np.zeros(nc)
-    ext = -math.sin(math.radians(params.carry_init_deg))
+    sign = -1.0 if side == "right" else 1.0
+    ext = sign * math.sin(math.radians(params.carry_init_deg))
     if nc >= 1:
         mean[0] = ext
     if nc >= 2:
-        mean[1] = (-math.sin(math.radians(params.carry_flexed_deg)) - ext) / math.radians(135.0)
+        flexed = sign * math.sin(math.radians(params.carry_flexed_deg))
+        mean[1] = (flexed - ext) / math.radians(135.0)
     return mean
 
 
-def initial_state(acc_u0, acc_f0, params: ArmParams, nc: int) -> ArmState:
+def initial_state(acc_u0, acc_f0, params: ArmParams, nc: int, side: str = "right") -> ArmState:
     f = params.filter
     n = 16 + nc
     P = np.zeros((n, n))
@@ -259,7 +263,7 @@ def initial_state(acc_u0, acc_f0, params: ArmParams, nc: int) -> ArmState:
         np.stack([initial_quat(acc_u0), initial_quat(acc_f0)]),
         np.zeros((2, 3)),
         np.zeros((2, kern.N_MOVE)),
-        carry_prior_mean(params, nc),
+        carry_prior_mean(params, nc, side),
         P,
     )
 
@@ -333,8 +337,12 @@ class ArmFilter:
         method: str | None = "paper",
         adduction_std_deg: float | None = 10.0,
         params: ArmParams | None = None,
+        side: str = "right",
     ) -> None:
+        if side not in ("right", "left"):
+            raise InputError(f"side: expected 'right' or 'left', got {side!r}")
         self.rate_hz = float(rate_hz)
+        self.side = side
         self.params = check_params(params, ArmParams) or ArmParams()
         self.method = method_code(method, adduction_std_deg)
         self.nc = JOINT_NC if self.method == kern.METHOD_JOINT else 0
@@ -359,10 +367,10 @@ class ArmFilter:
         m = acc.shape[1]
         predict_first = self.state is not None
         if not predict_first:
-            self.state = initial_state(acc[0, 0], acc[1, 0], self.params, self.nc)
+            self.state = initial_state(acc[0, 0], acc[1, 0], self.params, self.nc, self.side)
         if self.method == kern.METHOD_JOINT:
             if self.bank is None:
-                self.bank = HeadingBank(self.rate_hz, self.params, self.prm, self.nc)
+                self.bank = HeadingBank(self.rate_hz, self.params, self.prm, self.nc, self.side)
                 self.bank.seed(self.state, 0)
             out = self.bank.run(acc, gyr, predict_first)
             self.state = self.bank.best.state

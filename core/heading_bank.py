@@ -98,7 +98,9 @@ def pairwise_angle_deg(rel: np.ndarray) -> np.ndarray:
 class HeadingBank:
     """The hypotheses of the joint filter (see the module docstring); used by ``ArmFilter``."""
 
-    def __init__(self, rate_hz: float, params, prm: np.ndarray, nc: int) -> None:
+    def __init__(
+        self, rate_hz: float, params, prm: np.ndarray, nc: int, side: str = "right"
+    ) -> None:
         self.rate_hz = rate_hz
         self.p = params
         self.prm = prm
@@ -134,7 +136,7 @@ class HeadingBank:
         self._carry_prior = np.diag(self._carry_std**2)
         from core.constraint import carry_prior_mean
 
-        self._carry_mean = carry_prior_mean(params, 4)
+        self._carry_mean = carry_prior_mean(params, 4, side)
 
     # --- seeding ---
     def seed(self, base, at: int, lineage: list | None = None) -> None:

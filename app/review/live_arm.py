@@ -131,8 +131,9 @@ class LiveArm:
             seg_gyr = np.stack([gyr[s][a:b] @ self.rot[s] for s in SEGMENTS])
             if self._con is None:
                 self._con = ArmFilter(
-                    self.rate_hz, method=self.method, adduction_std_deg=self.adduction_std_deg
-                )
+                    self.rate_hz, method=self.method, adduction_std_deg=self.adduction_std_deg,
+                    side=self.side,
+                )  # fmt: skip
                 self._free = ArmFilter(self.rate_hz, method=None, adduction_std_deg=None)
                 self.starts += 1
             con = self._con.update_batch(seg_acc, seg_gyr).q

@@ -30,16 +30,22 @@ def _err(q, tr, a=0, b=None):
     )
 
 
-def test_usable_within_seconds_of_the_first_movement(subject_trial):
-    """Every initial relative heading is a hypothesis, so no start-up alignment is waited for:
-    the constrained estimate is within 10° a few seconds after the arm starts moving (the trial
-    starts with 4 s in the initial pose), and the bank has committed and pruned."""
+def test_usable_from_the_start(subject_trial):
+    """Every initial relative heading is a hypothesis, so no start-up alignment is waited for,
+    and while the arm is still in the initial pose (the first 4 s) the prior of the carrying
+    angle picks an ordinary elbow: the constrained estimate is usable from the first second.
+    Through the first flexions the carrying angle of this arm (11-17° at 60-70° flexion, where
+    the prior expects 3°) costs up to 17° for a few seconds, and from 10 s on it is within 5°.
+    Measured: 5-6° in the initial pose (78-96° with the zero-mean prior of the release before),
+    15-17° at 6-10 s (2-5° before), RMS 4.6° from 10 s on (3.8° before)."""
     _model, tr, acc, gyr = subject_trial
     f = ArmFilter(100.0, method="joint")
     out = f.update_batch(acc, gyr)
     err = _err(out.q, tr)
     assert np.all(np.isfinite(err))
-    assert np.sqrt(np.mean(err[800:1000] ** 2)) < 10.0  # 8-10 s
+    assert np.sqrt(np.mean(err[100:400] ** 2)) < 10.0  # 1-4 s, the initial pose
+    assert err[400:1000].max() < 25.0  # the first flexions
+    assert np.sqrt(np.mean(err[1000:] ** 2)) < 5.0
     assert f.bank.committed_at is not None and len(f.bank.hyps) < f.params.bank_size
 
 
@@ -117,7 +123,11 @@ def test_the_carrying_angle_prior_is_the_anatomical_line():
     assert sin_gamma(0.0) == pytest.approx(-np.sin(np.radians(12.0)), abs=1e-12)
     assert sin_gamma(135.0) == pytest.approx(np.sin(np.radians(6.0)), abs=1e-12)
     assert mean[2:].tolist() == [0.0, 0.0]  # pronation slope and motion part: zero mean
-    st = initial_state(np.array([0, 0, 9.81]), np.array([0, 0, 9.81]), p, JOINT_NC)
+    # a left arm's x axes are mirrored and negated: there γ = +carrying angle
+    assert carry_prior_mean(p, JOINT_NC, "left").tolist() == (-mean).tolist()
+    g = np.array([0, 0, 9.81])
+    assert initial_state(g, g, p, JOINT_NC, "left").carry.tolist() == (-mean).tolist()
+    st = initial_state(g, g, p, JOINT_NC)
     assert st.carry.tolist() == mean.tolist()
     bank = HeadingBank(100.0, p, ArmFilter(100.0, method="joint", params=p).prm, JOINT_NC)
     off = st.copy()
