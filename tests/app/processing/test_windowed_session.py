@@ -49,12 +49,16 @@ def test_process_in_windows_agrees_with_one_piece(session, monkeypatch):
     ref = next(t for t in one.trials if t.name == "adl")
     assert "estimation_windows" not in ref.figures
     e_w, e_1 = ps.exposure["adl"]["trial"], one.exposure["adl"]["trial"]
+    # flexion 1°: each window's bank starts again from the prior of the carrying angle, and in
+    # the hanging rests (the 10th percentile) the relative heading is not observable, so a window
+    # and the one piece may take different ones there; with the anatomical prior (10° valgus in
+    # extension) they differ by 0.7° at p10 (0.5° held with the zero-mean prior before it)
     for q, tol in (("upper_arm_elevation_deg", 0.1), ("upper_arm_velocity_deg_s", 1.0),
-                   ("elbow_flexion_deg", 0.5)):  # fmt: skip
+                   ("elbow_flexion_deg", 1.0)):  # fmt: skip
         for p, v in e_1[q].items():
             assert abs(e_w[q][p] - v) <= tol, (q, p, e_w[q][p], v)
     for a, v in e_1["time_above_deg"].items():
         assert abs(e_w["time_above_deg"][a] - v) <= 0.001, a
     d = np.abs(adl.constrained.angles.flexion - ref.constrained.angles.flexion)
     print("flexion windowed - one piece: max", np.nanmax(d), "deg")
-    assert np.nanmax(d) < 1.0
+    assert np.nanmax(d) < 1.5  # 1.07° measured (under 1° with the zero-mean carrying prior)
