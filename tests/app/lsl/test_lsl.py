@@ -125,16 +125,25 @@ def session(request, tmp_path):
     dev.close()
 
 
-def _all_sent(dev, folder) -> None:
-    """Every sample the simulated device sent is in the session's raw log (read back)."""
+def _sent(dev, bus: int = 1) -> np.ndarray:
+    """The (16-bit) counters of the samples the simulated master sent so far on ``bus``."""
+    truth = dev.simulator.truth(bus)
+    return truth["counter"][truth["sent"]] & 0xFFFF
+
+
+def _all_sent(dev, folder, sent_before: int) -> None:
+    """Every sample the simulated device sent is in the session's raw log (read back): the HID
+    hub's fake backend exactly (one read per report); behind the master's pty, in order and
+    without a gap, at least all that was sent ``sent_before`` (the frames still in the pty when
+    measurement stopped may be dropped by the stop, which is not LSL's doing)."""
     s = load_session(folder)
-    if dev.plugin_name == "hid-sensor":  # the fake hidapi backend: one read per report
+    if dev.plugin_name == "hid-sensor":
         assert s.devices["upper"].reads.size == dev.simulator.sent
         return
     for seg, bus in (("upper", 1), ("forearm", 2)):
-        truth = dev.simulator.truth(bus)
-        sent = truth["counter"][truth["sent"]] & 0xFFFF
-        np.testing.assert_array_equal(s.devices[seg].samples.packet_counter_raw, sent)
+        logged = s.devices[seg].samples.packet_counter_raw
+        assert logged.size >= sent_before
+        np.testing.assert_array_equal(logged, _sent(dev, bus)[: logged.size])
 
 
 def _record(writer, devices, seconds):
@@ -247,6 +256,7 @@ def test_stalled_inlet_and_outlet_restart_cost_the_raw_log_nothing(session):
     slow.clear()
     _pull_all(live, timeout=0.2)
     restart_lsl = pylsl.local_clock()
+    sent_before = _sent(dev).size if key.startswith("master") else 0  # read in the >= 0.5 s after
     pub.restart()  # the outlet goes away and comes back with the same source id
     after = np.zeros(0)
     t_end = time.monotonic() + 10.0
@@ -258,7 +268,7 @@ def test_stalled_inlet_and_outlet_restart_cost_the_raw_log_nothing(session):
     rec.poll()
     rec.close()
     writer.finish(clean=True, reason="finished")
-    _all_sent(dev, writer.folder)  # every sample the device sent is in the raw log
+    _all_sent(dev, writer.folder, sent_before)  # every sample the device sent is in the raw log
     assert rec.status[key].gaps == 0
     assert pub.dropped_reads > 0 and pub.restarts == 1
     # the live inlet recovered after the restart: samples stamped after it arrive
@@ -640,20 +650,21 @@ def test_device_events_of_a_master_are_markers_per_segment(tmp_path):
 @pytest.mark.realtime  # records, then replays, simulated devices in real time
 def test_device_end_events_of_a_replay_are_markers(tmp_path):
     """Replayed devices whose files end (``end`` events) are markers too, stamped at their
-    session times through the replay's time scale (``--replay-speed 4``)."""
+    session times through the replay's time scale (``--replay-speed 2``)."""
     from app.cli import main
 
-    assert main(["record", "--sim", "--duration", "1.5", "--out", str(tmp_path / "orig")]) == 0
+    # 6 s at 2x: the replay runs 3 s, for the inlet to find the marker stream while it runs
+    assert main(["record", "--sim", "--duration", "6", "--out", str(tmp_path / "orig")]) == 0
     orig = _the_session(tmp_path / "orig")
     subject = f"R{uuid.uuid4().hex[:8]}"
     argv = ["record", "--upper", f"replay:{orig / 'upper.mtb'}", "--forearm"]
-    argv += [f"replay:{orig / 'forearm.mtb'}", "--subject", subject, "--replay-speed", "4"]
+    argv += [f"replay:{orig / 'forearm.mtb'}", "--subject", subject, "--replay-speed", "2"]
     argv += ["--side", "right"]
     argv += ["--duration", "60", "--lsl", "--out", str(tmp_path / "rec")]
     code, got = _record_pulling(argv, {"markers": f"source_id='armtrack/{subject}/markers'"})
     assert code == 0
     s = load_session(_the_session(tmp_path / "rec"))
-    assert s.meta["time_scale"] == 4.0
+    assert s.meta["time_scale"] == 2.0
     _, marks, mts = got["markers"]
     ends = {f"device {seg} end": d.events[-1]["t_s"] for seg, d in s.devices.items()}
     assert {d.events[-1]["type"] for d in s.devices.values()} == {"end"}
