@@ -52,6 +52,7 @@ import core
 from app import __version__
 from app.calibration.file import Calibration, calibration_mismatches, load_calibration
 from app.errors import UserError
+from app.processing import windowed
 from app.processing.calibration_phases import calibration_phases
 from app.processing.derived import heading_correction_deg, rms, xsens_segment_estimate
 from app.processing.exposure import session_exposure
@@ -67,18 +68,19 @@ from app.processing.model import (
 )
 from app.processing.results_write import write_results
 from app.processing.stale import input_fingerprint
-from app.processing.windowed import RunEstimate, estimate_run
+from app.processing.windowed import RunEstimate, estimate_stretch
 from app.progress import Progress
 from app.segments import RESULT_SEGMENT, SEGMENTS
 from app.session.reader import session_folder
+from app.session.streamed import give_back_memory
 from app.session.timeline import (
     DeviceStream,
     SessionMeta,
+    TrialGrid,
     grid_signals,
     load_session_meta,
     load_streams,
 )
-from core import kinematics
 from core.constraint import METHODS as CORE_METHODS
 from core.errors import CalibrationError, InputError
 from devices.timesync.resample import uniform_grid
@@ -499,31 +501,50 @@ def _runs(ok: np.ndarray, min_len: int = 2) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(starts, ends, strict=True) if b - a >= min_len]
 
 
-def _nan_estimate(n: int) -> dict[str, np.ndarray]:
-    return {
-        "upper_arm": np.full((n, 4), np.nan),
-        "forearm": np.full((n, 4), np.nan),
-        "angles": np.full((n, 4), np.nan),  # adduction, flexion, carrying, pronation
-    }
-
-
 def _turn_heading(q: np.ndarray, psi_deg: float) -> np.ndarray:
     """Rz(psi) ⊗ q: segment -> global quaternions [w, x, y, z] turned about global z."""
     rz = Rotation.from_rotvec([0.0, 0.0, np.radians(psi_deg)])
     return (rz * Rotation.from_quat(q, scalar_first=True)).as_quat(scalar_first=True)
 
 
-def _match_heading(free: np.ndarray, constrained: np.ndarray, k0: int, n: int) -> np.ndarray:
-    """``free`` turned about the vertical by the constant angle that makes it agree with
-    ``constrained`` (circular mean of their heading difference) over samples k0..k0+n."""
-    h = np.radians(heading_correction_deg(constrained[k0 : k0 + n], free[k0 : k0 + n]))
-    psi = np.degrees(np.arctan2(np.mean(np.sin(h)), np.mean(np.cos(h))))
-    return _turn_heading(free, float(psi))
+def _heading_offset(free: np.ndarray, constrained: np.ndarray) -> float:
+    """The constant angle (deg) about the vertical that turns ``free`` onto ``constrained``
+    (circular mean of their heading difference over the rows given)."""
+    h = np.radians(heading_correction_deg(constrained, free))
+    return float(np.degrees(np.arctan2(np.mean(np.sin(h)), np.mean(np.cos(h)))))
+
+
+def _turn_in_place(q: np.ndarray, psi_deg: float, block: int = 1 << 18) -> None:
+    """``q`` (N, 4) turned about the vertical by ``psi_deg``, ``block`` rows at a time."""
+    for i in range(0, q.shape[0], block):
+        q[i : i + block] = _turn_heading(np.asarray(q[i : i + block], float), psi_deg)
+
+
+@dataclass
+class _TrialArrays:
+    """One estimate of a trial being filled run by run: quaternions (N, 4) per segment and the
+    angles (N, 4): adduction, flexion, carrying, pronation (NaN where there is no estimate)."""
+
+    upper: np.ndarray
+    fore: np.ndarray
+    angles: np.ndarray
+
+    @staticmethod
+    def nan(n: int, dtype) -> _TrialArrays:
+        return _TrialArrays(*(np.full((n, 4), np.nan, dtype=dtype) for _ in range(3)))
+
+    def estimate(self) -> Estimate:
+        a = self.angles
+        return Estimate(
+            quats={"upper_arm": self.upper, "forearm": self.fore},
+            angles=ElbowAngles(
+                adduction=a[:, 0], flexion=a[:, 1], carrying=a[:, 2], pronation=a[:, 3]
+            ),
+        )
 
 
 def _estimate_trial(
-    grid_acc: dict[str, np.ndarray],
-    grid_gyr: dict[str, np.ndarray],
+    source: Any,
     runs: list[tuple[int, int]],
     n: int,
     rate: float,
@@ -534,7 +555,8 @@ def _estimate_trial(
     on_window: Any = None,
 ) -> tuple[Estimate, Estimate, list[int]]:
     """Both estimates over every gap-free run of a trial (NaN elsewhere), and per run the grid
-    sample where the constraint took hold (-1: never).
+    sample where the constraint took hold (-1: never). ``source(a, b)``: (upper acc, upper gyr,
+    forearm acc, forearm gyr) on grid samples a..b-1 (``app.session.timeline.TrialGrid``).
 
     Before the constraint takes hold (``ArmResult.align_index``; online only: offline it holds
     from the first sample) the two segments' relative heading is arbitrary, so the constrained
@@ -547,19 +569,25 @@ def _estimate_trial(
     removed. Nothing observable (inclination, anything within a segment) changes.
 
     Offline, a run longer than ``app.processing.windowed`` allows in one piece is estimated in
-    overlapping windows (bounded memory); ``stats`` then gets the figures of their joining
+    overlapping windows (bounded memory: each window asks ``source`` for its own samples, and
+    the windows are joined straight into the trial's arrays, which are then float32: 8 h of
+    both estimates take 280 MB instead of 550); ``stats`` then gets the figures of their joining
     (``_window_figures``), and ``on_window(samples, variant)`` is called after each window.
     """
-    est = {"free": _nan_estimate(n), "constrained": _nan_estimate(n)}
+    windows = [
+        opt.offline and windowed.needs_windows(b - a, rate, windowed.WINDOW_S, windowed.OVERLAP_S)
+        for a, b in runs
+    ]
+    dtype = np.float32 if any(windows) else np.float64
+    est = {"free": _TrialArrays.nan(n, dtype), "constrained": _TrialArrays.nan(n, dtype)}
     held: list[int] = []
-    for a, b in runs:
+    for (a, b), in_windows in zip(runs, windows, strict=True):
         out = {}
         for variant, std in (("free", None), ("constrained", opt.adduction_std_deg)):
-            out[variant] = estimate_run(
-                grid_acc["upper"][a:b],
-                grid_gyr["upper"][a:b],
-                grid_acc["forearm"][a:b],
-                grid_gyr["forearm"][a:b],
+            e = est[variant]
+            out[variant] = estimate_stretch(
+                lambda i, j, a=a: source(a + i, a + j),
+                b - a,
                 rate,
                 upper_rotation=cals["upper_arm"].R_SF,
                 fore_rotation=cals["forearm"].R_SF,
@@ -568,45 +596,48 @@ def _estimate_trial(
                 offline=opt.offline,
                 side=side,
                 on_window=None if on_window is None else lambda m, v=variant: on_window(m, v),
+                out=(e.upper[a:b], e.fore[a:b]) if in_windows else None,
             )
             _window_figures(stats, out[variant], variant)
         con, free = out["constrained"], out["free"]
         k0 = int(con.align_index)
         k0 = k0 if 0 <= k0 < b - a else -1
         held.append(-1 if k0 < 0 else a + k0)
-        qcu, qcf = np.asarray(con.upper_quat, float), np.asarray(con.fore_quat, float)
-        qfu, qff = np.asarray(free.upper_quat, float), np.asarray(free.fore_quat, float)
+        c, f = est["constrained"], est["free"]
+        if not in_windows:
+            f.upper[a:b], f.fore[a:b] = free.upper_quat, free.fore_quat
+        # the constrained estimate of the run as estimated (before the constraint held too)
+        qcu = c.upper[a:b] if in_windows else con.upper_quat
+        qcf = c.fore[a:b] if in_windows else con.fore_quat
         if k0 >= 0:
             m = max(2, round(HEADING_MATCH_S * rate))
             # "joint" constrains from sample 0 but its relative heading is settled only once one
             # heading hypothesis is left: match the free estimate there (else where it held)
             km = int(getattr(con, "settled_index", -1))
             km = km if 0 <= km < b - a - 1 else k0
-            qfu, qff = _match_heading(qfu, qcu, km, m), _match_heading(qff, qcf, km, m)
-            c = est["constrained"]
-            c["upper_arm"][a + k0 : b], c["forearm"][a + k0 : b] = qcu[k0:], qcf[k0:]
-            c["angles"][a + k0 : b, 0] = con.adduction_deg[k0:]  # for ``side``
-            c["angles"][a + k0 : b, 1:] = con.elbow_deg[k0:]
-        f = est["free"]
-        f["upper_arm"][a:b], f["forearm"][a:b] = qfu, qff
-        f["angles"][a:b, 0] = kinematics.adduction_deg(qfu, qff, side=side)
-        f["angles"][a:b, 1:] = kinematics.elbow_angles_deg(qfu, qff, side=side)
-    result = []
-    for variant in ("constrained", "free"):
-        e = est[variant]
-        ang = e["angles"]
-        result.append(
-            Estimate(
-                quats={"upper_arm": e["upper_arm"], "forearm": e["forearm"]},
-                angles=ElbowAngles(
-                    adduction=ang[:, 0].copy(),
-                    flexion=ang[:, 1].copy(),
-                    carrying=ang[:, 2].copy(),
-                    pronation=ang[:, 3].copy(),
-                ),
-            )
-        )
-    return result[0], result[1], held
+            for q_free, q_con in ((f.upper[a:b], qcu), (f.fore[a:b], qcf)):
+                psi = _heading_offset(
+                    np.asarray(q_free[km : km + m], float), np.asarray(q_con[km : km + m], float)
+                )
+                _turn_in_place(q_free, psi)
+        if not in_windows and k0 >= 0:
+            c.upper[a + k0 : b], c.fore[a + k0 : b] = qcu[k0:], qcf[k0:]
+            c.angles[a + k0 : b, 0] = con.adduction_deg[k0:]  # for ``side``
+            c.angles[a + k0 : b, 1:] = con.elbow_deg[k0:]
+        elif in_windows:  # joined into the arrays already: kept where the constraint held
+            cut = b - a if k0 < 0 else k0
+            c.upper[a : a + cut], c.fore[a : a + cut] = np.nan, np.nan
+            if k0 >= 0:
+                windowed.joined_angles(
+                    c.upper[a + k0 : b],
+                    c.fore[a + k0 : b],
+                    side,
+                    c.angles[a + k0 : b, 1:],
+                    c.angles[a + k0 : b, 0],
+                )
+        windowed.joined_angles(f.upper[a:b], f.fore[a:b], side, f.angles[a:b, 1:], f.angles[a:b, 0])
+        del out, con, free
+    return est["constrained"].estimate(), est["free"].estimate(), held
 
 
 def _window_figures(stats: dict[str, float] | None, res: Any, variant: str) -> None:
@@ -816,17 +847,15 @@ def process_session(
         # the grid spans the part of the trial where both devices have data
         g0 = max([start] + [float(streams[s].time_s[0]) for s in ("upper", "forearm")])
         g1 = min([end] + [float(streams[s].time_s[-1]) for s in ("upper", "forearm")])
-        grid, rs = grid_signals(
+        tg = TrialGrid(
             {s: streams[s] for s in ("upper", "forearm")},
             g0,
             g1,
             rate,
             max_gap_samples=opt.max_gap_samples,
         )
-        ok = np.ones(grid.size, bool)
-        for r in rs.values():
-            ok &= r.valid & np.isfinite(r.gyr).all(axis=1) & np.isfinite(r.acc).all(axis=1)
-        runs = _runs(ok, max(2, round(MIN_RUN_S * rate)))
+        grid = tg.grid
+        runs = _runs(tg.usable(), max(2, round(MIN_RUN_S * rate)))
         if grid.size < 2:
             raise UserError(
                 f"trial {t['name']!r} of {meta.folder} has fewer than two samples at {rate:g} Hz "
@@ -839,9 +868,12 @@ def process_session(
             shown[0] += m / rate / 2.0  # two estimates (free, constrained) per sample
             prog.advance(f"estimating trial {name} ({variant}, in windows)", m / rate / 2.0)
 
+        def on_grid(a: int, b: int, tg: TrialGrid = tg) -> tuple[np.ndarray, ...]:
+            r = tg.samples(a, b)
+            return r["upper"].acc, r["upper"].gyr, r["forearm"].acc, r["forearm"].gyr
+
         constrained, free, held = _estimate_trial(
-            {s: r.acc for s, r in rs.items()},
-            {s: r.gyr for s, r in rs.items()},
+            on_grid,
             runs,
             grid.size,
             rate,
@@ -896,6 +928,7 @@ def process_session(
             )
         )
         prog.advance(f"estimated trial {t['name']}", max(0.0, end - start - shown[0]))
+        give_back_memory()  # the windows' freed arrays (app.session.streamed)
     info = SessionInfo(
         name=meta.name,
         subject=meta.subject,

@@ -33,23 +33,27 @@ from app.processing.tables import table_format, write_trial_csv, write_trial_par
 __all__ = ["write_results"]
 
 
-def _trial_arrays(trial: TrialResult) -> dict[str, np.ndarray]:
-    arrays: dict[str, np.ndarray] = {"time_s": np.asarray(trial.time_s, dtype=float)}
+def _trial_arrays(trial: TrialResult) -> dict[str, Any]:
+    """The trial's arrays as written (float64; float32 estimates and signals read from the raw
+    log are converted or read a block at a time while writing: ``streamed_files.as_float64``)."""
+    from app.processing.streamed_files import as_float64
+
+    arrays: dict[str, Any] = {"time_s": as_float64(trial.time_s)}
     if trial.has_estimates:
         for var in VARIANTS:
             est = trial.estimate(var)
             for seg in SEGMENTS:
-                arrays[f"q_{seg}_{var}"] = np.asarray(est.quats[seg], dtype=float)
+                arrays[f"q_{seg}_{var}"] = as_float64(est.quats[seg])
             for a, v in est.angles.as_dict().items():
-                arrays[f"{a}_{var}_deg"] = np.asarray(v, dtype=float)
+                arrays[f"{a}_{var}_deg"] = as_float64(v)
     for i, s in enumerate(trial.signals):
-        arrays[f"dev{i}_time_s"] = np.asarray(s.time_s, dtype=float)
-        arrays[f"dev{i}_acc"] = np.asarray(s.acc, dtype=float)
-        arrays[f"dev{i}_gyr"] = np.asarray(s.gyr, dtype=float)
+        arrays[f"dev{i}_time_s"] = as_float64(s.time_s)
+        arrays[f"dev{i}_acc"] = as_float64(s.acc)
+        arrays[f"dev{i}_gyr"] = as_float64(s.gyr)
         if s.mag is not None:
-            arrays[f"dev{i}_mag"] = np.asarray(s.mag, dtype=float)
+            arrays[f"dev{i}_mag"] = as_float64(s.mag)
         if s.xsens_quat is not None:
-            arrays[f"dev{i}_xsens_quat"] = np.asarray(s.xsens_quat, dtype=float)
+            arrays[f"dev{i}_xsens_quat"] = as_float64(s.xsens_quat)
     return arrays
 
 
@@ -173,10 +177,13 @@ def write_results(session_dir: Path, ps: ProcessedSession) -> Path:
         raise UserError(
             f"cannot write the results into {session_dir}: {exc.strerror or exc}"
         ) from None
+    except BaseException:  # e.g. a raw log that changed while its signals were written
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     return final
 
 
-def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+def _write_npz(path: Path, arrays: dict[str, Any]) -> None:
     from app.processing.streamed_files import write_npz
 
     write_npz(path, arrays)

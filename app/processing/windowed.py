@@ -55,6 +55,8 @@ __all__ = [
     "WINDOW_S",
     "RunEstimate",
     "estimate_run",
+    "estimate_stretch",
+    "joined_angles",
     "window_bounds",
 ]
 
@@ -73,8 +75,8 @@ class RunEstimate:
 
     upper_quat: np.ndarray  # (N, 4) segment -> global [w, x, y, z]
     fore_quat: np.ndarray
-    adduction_deg: np.ndarray  # (N,)
-    elbow_deg: np.ndarray  # (N, 3) flexion, carrying, pronation
+    adduction_deg: np.ndarray | None  # (N,); None when joined into given arrays (``out``)
+    elbow_deg: np.ndarray | None  # (N, 3) flexion, carrying, pronation; None likewise
     align_index: int  # first sample of the first window that committed (-1: none did)
     settled_index: int  # that window's settled sample (-1: several hypotheses remained)
     committed_index: int
@@ -113,19 +115,57 @@ def estimate_run(
     piece (the ``core.ArmResult``). Online processing is causal already and not windowed.
     ``window_s``, ``overlap_s``: default ``WINDOW_S``, ``OVERLAP_S``; ``on_window(m)`` is
     called after each window with the number of samples it kept (for a progress bar)."""
+
+    def samples(a: int, b: int) -> Samples4:
+        return upper_acc[a:b], upper_gyr[a:b], fore_acc[a:b], fore_gyr[a:b]
+
+    return estimate_stretch(
+        samples,
+        upper_acc.shape[0],
+        rate_hz,
+        window_s=window_s,
+        overlap_s=overlap_s,
+        on_window=on_window,
+        **kwargs,
+    )
+
+
+#: (upper acc, upper gyr, forearm acc, forearm gyr) of samples a..b-1 of a stretch
+Samples4 = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def estimate_stretch(
+    samples: Callable[[int, int], Samples4],
+    n: int,
+    rate_hz: float,
+    *,
+    window_s: float | None = None,
+    overlap_s: float | None = None,
+    on_window: Callable[[int], object] | None = None,
+    out: tuple[np.ndarray, np.ndarray] | None = None,
+    **kwargs,
+):
+    """``estimate_run`` of a stretch of ``n`` samples whose signals ``samples(a, b)`` gives
+    piece by piece (each window asks for its own samples only). ``out``: (upper, forearm)
+    (n, 4) arrays (any float dtype, e.g. float32 views of a trial's results) the windows are
+    joined into; the ``RunEstimate``'s quaternions are then those arrays and its angles are
+    not computed (``elbow_deg``, ``adduction_deg`` None: ``joined_angles`` computes them a block
+    at a time). Without ``out`` the result is as ``estimate_run``'s."""
     window_s = WINDOW_S if window_s is None else window_s
     overlap_s = OVERLAP_S if overlap_s is None else overlap_s
-    n = upper_acc.shape[0]
     if not kwargs.get("offline") or not needs_windows(n, rate_hz, window_s, overlap_s):
-        return core.estimate_arm(upper_acc, upper_gyr, fore_acc, fore_gyr, rate_hz, **kwargs)
+        return core.estimate_arm(*samples(0, n), rate_hz, **kwargs)
     side = kwargs.get("side", "right")
     constrained = kwargs.get("adduction_std_deg") is not None
     bounds = window_bounds(n, rate_hz, window_s)
     o = round(overlap_s * rate_hz)
     half_blend = max(1, round(BLEND_S * rate_hz / 2))
     half_align = max(half_blend, round(ALIGN_S * rate_hz / 2))
-    qu = np.full((n, 4), np.nan)
-    qf = np.full((n, 4), np.nan)
+    if out is None:
+        qu, qf = np.full((n, 4), np.nan), np.full((n, 4), np.nan)
+    else:
+        qu, qf = out
+        qu[:], qf[:] = np.nan, np.nan
     align = settled = committed = -1
     unsettled = 0
     seam_max = 0.0
@@ -134,8 +174,7 @@ def estimate_run(
     for k in range(bounds.size - 1):
         a, b = int(bounds[k]), int(bounds[k + 1])
         w0, w1 = max(0, a - o), min(n, b + o)
-        r = core.estimate_arm(upper_acc[w0:w1], upper_gyr[w0:w1], fore_acc[w0:w1],
-                              fore_gyr[w0:w1], rate_hz, **kwargs)  # fmt: skip
+        r = core.estimate_arm(*samples(w0, w1), rate_hz, **kwargs)
         if on_window is not None:
             on_window(b - a)
         cu, cf = np.array(r.upper_quat, float), np.array(r.fore_quat, float)
@@ -165,27 +204,27 @@ def estimate_run(
         seams.append(a)
         ref = slice(a - half_align, a + half_align)
         loc = slice(ref.start - w0, ref.stop - w0)
+        pu, pf = np.asarray(qu[ref], float), np.asarray(qf[ref], float)
         if constrained:  # one turn for both segments: the elbow angles stay as estimated
-            psi = _mean_heading(
-                np.concatenate([qu[ref], qf[ref]]), np.concatenate([cu[loc], cf[loc]])
-            )
+            psi = _mean_heading(np.concatenate([pu, pf]), np.concatenate([cu[loc], cf[loc]]))
             cu, cf = _turn(cu, psi), _turn(cf, psi)
         else:
-            cu = _turn(cu, _mean_heading(qu[ref], cu[loc]))
-            cf = _turn(cf, _mean_heading(qf[ref], cf[loc]))
-        cu, cf = _same_hemisphere(qu[a], cu, a - w0), _same_hemisphere(qf[a], cf, a - w0)
+            cu = _turn(cu, _mean_heading(pu, cu[loc]))
+            cf = _turn(cf, _mean_heading(pf, cf[loc]))
+        cu = _same_hemisphere(np.asarray(qu[a], float), cu, a - w0)
+        cf = _same_hemisphere(np.asarray(qf[a], float), cf, a - w0)
         bl = slice(s0 - w0, s1 - w0)
-        seam_max = max(seam_max, _relative_difference_max(qu[s0:s1], qf[s0:s1], cu[bl], cf[bl]))
+        bu, bf = np.asarray(qu[s0:s1], float), np.asarray(qf[s0:s1], float)
+        seam_max = max(seam_max, _relative_difference_max(bu, bf, cu[bl], cf[bl]))
         wgt = (np.arange(s1 - s0) + 0.5) / (s1 - s0)
-        qu[s0:s1] = _blend(qu[s0:s1], cu[bl], wgt)
-        qf[s0:s1] = _blend(qf[s0:s1], cf[bl], wgt)
+        qu[s0:s1] = _blend(bu, cu[bl], wgt)
+        qf[s0:s1] = _blend(bf, cf[bl], wgt)
         qu[s1:w1], qf[s1:w1] = cu[s1 - w0 :], cf[s1 - w0 :]
-    elbow = np.full((n, 3), np.nan)
-    add = np.full(n, np.nan)
-    fin = np.isfinite(qu).all(axis=1) & np.isfinite(qf).all(axis=1)
-    if fin.any():
-        elbow[fin] = kinematics.elbow_angles_deg(qu[fin], qf[fin], side=side)
-        add[fin] = kinematics.adduction_deg(qu[fin], qf[fin], side=side)
+        del r, cu, cf
+    elbow = add = None
+    if out is None:
+        elbow, add = np.full((n, 3), np.nan), np.full(n, np.nan)
+        joined_angles(qu, qf, side, elbow, add)
     return RunEstimate(
         upper_quat=qu,
         fore_quat=qf,
@@ -199,6 +238,28 @@ def estimate_run(
         seam_max_deg=seam_max,
         seams=tuple(seams),
     )
+
+
+ANGLE_BLOCK = 1 << 18  #: samples whose angles are computed at once by ``joined_angles``
+
+
+def joined_angles(
+    qu: np.ndarray, qf: np.ndarray, side: str, elbow: np.ndarray, adduction: np.ndarray
+) -> None:
+    """The ISB elbow angles (deg, (N, 3)) and adduction (deg, (N,)) of joined quaternions
+    (``core.kinematics``, the definitions ``core.estimate_arm`` uses) into ``elbow`` and
+    ``adduction``, ``ANGLE_BLOCK`` samples at a time; NaN where a quaternion is."""
+    for a in range(0, qu.shape[0], ANGLE_BLOCK):
+        u = np.asarray(qu[a : a + ANGLE_BLOCK], float)
+        f = np.asarray(qf[a : a + ANGLE_BLOCK], float)
+        fin = np.isfinite(u).all(axis=1) & np.isfinite(f).all(axis=1)
+        e = np.full((u.shape[0], 3), np.nan)
+        g = np.full(u.shape[0], np.nan)
+        if fin.any():
+            e[fin] = kinematics.elbow_angles_deg(u[fin], f[fin], side=side)
+            g[fin] = kinematics.adduction_deg(u[fin], f[fin], side=side)
+        elbow[a : a + ANGLE_BLOCK] = e
+        adduction[a : a + ANGLE_BLOCK] = g
 
 
 def _mean_heading(q_ref: np.ndarray, q: np.ndarray) -> float:

@@ -93,6 +93,9 @@ class DeviceData:
     frame_end: np.ndarray  #: (N,) offset one past each frame's last byte in the .mtb
     reads: np.ndarray  #: read log: t_s (session seconds), offset, nbytes per read
     warnings: list[str] = field(default_factory=list)
+    #: indices of the inertial frames with a receive time when known beforehand (the compact
+    #: frames of ``app.session.streamed``, which are all inertial), else None
+    inertial: np.ndarray | None = None
 
     @property
     def device_id(self) -> str | None:
@@ -253,31 +256,8 @@ def _load_device(
         raw_bytes = b""
     except OSError as exc:
         raise UserError(f"{mtb}: cannot read the raw data of device {seg} ({exc})") from None
-    try:
-        rec, _, w = read_times(times)
-    except FileNotFoundError:
-        warnings.append(f"{times.name} is missing: receive times unknown (the session is damaged)")
-        rec = np.zeros(0, dtype=[("t_host_ns", "<i8"), ("offset", "<i8"), ("nbytes", "<i8")])
-        w = []
-    except (OSError, ValueError) as exc:
-        warnings.append(f"{times.name}: unreadable ({exc}); receive times unknown")
-        rec = np.zeros(0, dtype=[("t_host_ns", "<i8"), ("offset", "<i8"), ("nbytes", "<i8")])
-        w = []
+    rec, w = receive_records(mtb.name, times, len(raw_bytes), d)
     warnings += w
-    size = len(raw_bytes)
-    if rec.size and int(rec["offset"][-1] + rec["nbytes"][-1]) > size and raw_bytes:
-        expected = int(rec["offset"][-1] + rec["nbytes"][-1])
-        keep = rec["offset"] + rec["nbytes"] <= size
-        warnings.append(
-            f"{mtb.name} is truncated: {size} of the {expected} bytes its receive-time records "
-            f"describe ({int((~keep).sum())} reads beyond the end of the file)"
-        )
-        rec = rec[keep]
-    covered = (
-        int(rec["offset"][-1] + rec["nbytes"][-1]) if rec.size else int(d.get("header_bytes", 0))
-    )
-    if size > covered:
-        warnings.append(f"{mtb.name}: the last {size - covered} bytes have no receive-time record")
     raw = np.frombuffer(raw_bytes, dtype=np.uint8)
     cache = {} if cache is None else cache
     decoded = cache.get(mtb.name)
@@ -314,13 +294,54 @@ def _load_device(
         reads["t_s"] *= scale  # host seconds -> session seconds, as session.json's times
     reads["offset"] = rec["offset"]
     reads["nbytes"] = rec["nbytes"]
-    read_end = rec["offset"] + rec["nbytes"]
-    receive_s = np.full(len(samples), np.nan)
-    if rec.size and len(samples):
-        i = np.searchsorted(read_end, ends, side="left")
-        ok = i < rec.size
-        receive_s[ok] = reads["t_s"][i[ok]]
+    receive_s = receive_seconds(reads["t_s"], rec["offset"] + rec["nbytes"], ends)
     return DeviceData(seg, d, decoded, samples, receive_s, ends, reads, warnings)
+
+
+_NO_RECORDS = np.dtype([("t_host_ns", "<i8"), ("offset", "<i8"), ("nbytes", "<i8")])
+
+
+def receive_records(
+    mtb_name: str, times: Path, size: int, d: dict[str, Any]
+) -> tuple[np.ndarray, list[str]]:
+    """The ``.times`` records of a raw log of ``size`` bytes that lie within it, and the
+    warnings of a damaged one (sidecar missing or unreadable, log truncated, bytes without a
+    receive-time record). ``d``: the device's session.json entry (``header_bytes``)."""
+    warnings: list[str] = []
+    try:
+        rec, _, w = read_times(times)
+    except FileNotFoundError:
+        warnings.append(f"{times.name} is missing: receive times unknown (the session is damaged)")
+        rec, w = np.zeros(0, dtype=_NO_RECORDS), []
+    except (OSError, ValueError) as exc:
+        warnings.append(f"{times.name}: unreadable ({exc}); receive times unknown")
+        rec, w = np.zeros(0, dtype=_NO_RECORDS), []
+    warnings += w
+    if rec.size and int(rec["offset"][-1] + rec["nbytes"][-1]) > size and size:
+        expected = int(rec["offset"][-1] + rec["nbytes"][-1])
+        keep = rec["offset"] + rec["nbytes"] <= size
+        warnings.append(
+            f"{mtb_name} is truncated: {size} of the {expected} bytes its receive-time records "
+            f"describe ({int((~keep).sum())} reads beyond the end of the file)"
+        )
+        rec = rec[keep]
+    covered = (
+        int(rec["offset"][-1] + rec["nbytes"][-1]) if rec.size else int(d.get("header_bytes", 0))
+    )
+    if size > covered:
+        warnings.append(f"{mtb_name}: the last {size - covered} bytes have no receive-time record")
+    return rec, warnings
+
+
+def receive_seconds(read_t_s: np.ndarray, read_end: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Receive time (session seconds) of frames ending at byte ``ends``: that of the first read
+    whose end (``read_end``, increasing) reaches the frame's end; NaN after the last read."""
+    out = np.full(ends.size, np.nan)
+    if read_end.size and ends.size:
+        i = np.searchsorted(read_end, ends, side="left")
+        ok = i < read_end.size
+        out[ok] = read_t_s[i[ok]]
+    return out
 
 
 def _load_xdf_device(folder: Path, d: dict[str, Any], meta: dict[str, Any]) -> DeviceData:

@@ -68,6 +68,8 @@ def inertial_frames(dev: DeviceData) -> tuple[np.ndarray, np.ndarray]:
     smp = dev.samples
     if len(smp) == 0:
         raise UserError(f"device {dev.segment}: no data frames to synchronise")
+    if dev.inertial is not None:  # known beforehand (app.session.streamed's compact frames)
+        return dev.inertial, np.asarray(dev.receive_s, dtype=np.float64)
     acc = np.asarray(smp.acc, dtype=np.float64)
     gyr = np.asarray(smp.gyr, dtype=np.float64)
     recv = np.asarray(dev.receive_s, dtype=np.float64)

@@ -18,7 +18,7 @@ coordinates. The raw files are only read.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,14 +27,23 @@ import numpy as np
 from app.errors import UserError
 from app.session.reader import DeviceData, load_session, session_folder
 from app.session.session_json import SESSION_FILE, read_session_json
-from app.session.sync import aligned_reports, inertial_frames, session_device_syncs
+from app.session.streamed import (
+    _HAS_MAG,
+    _HAS_QUAT,
+    FrameSource,
+    ScannedSession,
+    give_back_memory,
+    scan_session,
+)
+from app.session.sync import aligned_reports, device_sync, inertial_frames, session_device_syncs
 from devices.timesync import DeviceSync, SyncReport
-from devices.timesync.resample import Resampled, resample_imu, uniform_grid
+from devices.timesync.resample import Resampled, grid_usable, resample_imu, uniform_grid
 from devices.xbus import MID
 
 __all__ = [
     "DeviceStream",
     "SessionMeta",
+    "TrialGrid",
     "grid_signals",
     "load_session_meta",
     "load_streams",
@@ -182,12 +191,16 @@ def _device_stream(meta: SessionMeta, dev: DeviceData, ds: DeviceSync) -> Device
 
 
 def load_streams(
-    meta: SessionMeta, segments: tuple[str, ...] | None = None
+    meta: SessionMeta, segments: tuple[str, ...] | None = None, *, streamed: bool = True
 ) -> dict[str, DeviceStream]:
     """Decode and time-sync the devices of ``meta`` (only ``segments`` if given): segment ->
     DeviceStream. Hardware sync markers are used where present
     (``app.session.sync.session_device_syncs``). UserError when a device or one of its files is
-    missing or unreadable, or its clock cannot be fitted."""
+    missing or unreadable, or its clock cannot be fitted.
+
+    Xbus logs are read in bounded memory (``app.session.streamed``: the streams' ``acc``,
+    ``gyr``, ``mag`` are then ``FrameColumn`` objects read from the raw log when used);
+    ``streamed=False`` decodes every file whole (the same values, all in memory)."""
     devs = {d["segment"]: d for d in meta.devices}
     wanted = segments or tuple(devs)
     for seg in wanted:
@@ -197,17 +210,100 @@ def load_streams(
                 f"{', '.join(devs) or 'none'}); a session needs both IMUs"
             )
         _check_files(meta, devs[seg])
-    session = load_session(meta.folder)
-    syncs, errors = session_device_syncs(session)
+    scanned = scan_session(meta.folder, tuple(wanted)) if streamed else None
+    session = scanned.session if scanned is not None else load_session(meta.folder)
     out: dict[str, DeviceStream] = {}
+    if scanned is not None and not scanned.aligned:
+        syncs, errors = _one_by_one(scanned, tuple(wanted), out)
+    else:
+        syncs, errors = session_device_syncs(session)
     for seg in wanted:
         if seg not in syncs:
             why = errors.get(seg, "no data")
             raise UserError(f"cannot put the {seg} device of {meta.folder} on a clock: {why}")
-        out[seg] = _device_stream(meta, session.devices[seg], syncs[seg])
+        if scanned is None:
+            out[seg] = _device_stream(meta, session.devices[seg], syncs[seg])
+        elif seg not in out:
+            out[seg] = _streamed_device_stream(scanned, seg, syncs[seg])
     for seg, rep in aligned_reports(session, syncs, list(wanted)).items():
         out[seg].sync = rep
+    if scanned is not None:
+        del session, scanned, syncs
+        give_back_memory()
     return out
+
+
+def _one_by_one(
+    scanned: ScannedSession, wanted: tuple[str, ...], out: dict[str, DeviceStream]
+) -> tuple[dict[str, DeviceSync], dict[str, str]]:
+    """``session_device_syncs`` of devices that are not aligned with each other (no master, no
+    hardware sync), one device at a time: its stream goes into ``out`` and its compact frames
+    and the sync's per-frame arrays are let go before the next device's fit (what the reports
+    need stays). Returns the syncs and the reasons of those that failed."""
+    syncs: dict[str, DeviceSync] = {}
+    errors: dict[str, str] = {}
+    session = scanned.session
+    for seg in list(session.devices):
+        try:
+            ds = device_sync(session.devices[seg])
+        except UserError as exc:
+            errors[seg] = str(exc)
+            continue
+        if seg in wanted:
+            out[seg] = _streamed_device_stream(scanned, seg, ds)
+        z = np.zeros(0)
+        syncs[seg] = replace(
+            ds,
+            device_time_s=z,
+            segment=z,
+            counter=None,
+            receive_s=z,
+            host_time_s=z,
+            causal_host_time_s=None,
+            order=np.broadcast_to(np.int64(0), ds.order.shape),
+        )
+        dev = session.devices[seg]
+        session.devices[seg] = replace(
+            dev,
+            samples=dev.samples.select(np.zeros(0, np.int64)),
+            receive_s=z,
+            inertial=np.zeros(0, np.int64),
+        )
+        del ds, dev
+    return syncs, errors
+
+
+def _streamed_device_stream(scanned: ScannedSession, seg: str, ds: DeviceSync) -> DeviceStream:
+    """``_device_stream`` of a device of ``app.session.streamed``'s scan: the same times and
+    sync, with acc, gyr, mag (and quat) read from the raw log when they are used."""
+    dev = scanned.session.devices[seg]
+    idx = dev.inertial
+    if ds.device_time_s.size != idx.size:  # pragma: no cover - the two must agree
+        raise RuntimeError("timeline: the sync was fitted on other frames than the timeline's")
+    warnings = list(dev.warnings)
+    if len(dev.samples) > idx.size:
+        warnings.append(
+            f"{dev.segment}: {len(dev.samples) - idx.size} frames without a receive time were "
+            "left out"
+        )
+    rows = idx[ds.order]
+    flags = scanned.flags[seg][rows]
+    src = FrameSource(
+        scanned.session.path / dev.meta["files"]["mtb"], scanned.bids[seg], dev.samples.offset[rows]
+    )
+    del rows
+    return DeviceStream(
+        segment=dev.segment,
+        device_id=str(dev.device_id or dev.segment),
+        rate_hz=ds.rate_hz,
+        time_s=ds.host_time_s[ds.order],
+        acc=src.column("acc"),
+        gyr=src.column("gyr"),
+        mag=src.column("mag") if bool(np.all(flags & _HAS_MAG)) else None,
+        sync=ds.report(),
+        warnings=warnings,
+        quat=src.column("quat") if flags.size and bool(np.all(flags & _HAS_QUAT)) else None,
+    )
 
 
 def grid_signals(
@@ -249,3 +345,87 @@ def grid_signals(
             period_s=1.0 / s.rate_hz,
         )
     return grid, out
+
+
+class TrialGrid:
+    """Devices on a trial's uniform grid, resampled a piece at a time when asked for.
+
+    ``grid``: times k / rate_hz in [start_s, end_s] (``uniform_grid``); ``usable()``: the grid
+    points where every device has a resampled sample with finite values (what ``grid_signals``
+    would give, from the devices' times only); ``samples(a, b)``: per device the
+    ``Resampled`` of grid points a..b-1, from the device's own samples around them, with the
+    values ``grid_signals`` gives over the whole trial (the rate of point b-1 comes from the
+    step to point b, as there). Memory: one piece, not the trial."""
+
+    def __init__(
+        self,
+        streams: dict[str, DeviceStream],
+        start_s: float,
+        end_s: float,
+        rate_hz: float,
+        *,
+        max_gap_samples: int = 3,
+    ) -> None:
+        self.streams = streams
+        self.grid = uniform_grid(start_s, end_s, rate_hz)
+        self.max_gap_samples = max_gap_samples
+
+    def __len__(self) -> int:
+        return int(self.grid.size)
+
+    def _native(self, s: DeviceStream, t0: float, t1: float) -> slice:
+        margin = (self.max_gap_samples + 2) / s.rate_hz
+        a = int(np.searchsorted(s.time_s, t0 - margin, side="left"))
+        b = int(np.searchsorted(s.time_s, t1 + margin, side="right"))
+        return slice(a, b)
+
+    def usable(self, block: int = 1 << 20) -> np.ndarray:
+        """(N,) bool: every device has finite resampled values at the grid point."""
+        ok = np.ones(self.grid.size, bool)
+        if self.grid.size < 2:
+            return ok & False
+        for s in self.streams.values():
+            i = self._native(s, float(self.grid[0]), float(self.grid[-1]))
+            ok &= grid_usable(
+                s.time_s[i],
+                self.grid,
+                max_gap_samples=self.max_gap_samples,
+                period_s=1.0 / s.rate_hz,
+            )
+        return ok
+
+    def samples(self, a: int, b: int) -> dict[str, Resampled]:
+        """Every device resampled onto grid points a..b-1."""
+        g = self.grid[a : min(b + 1, self.grid.size)]  # one more: the rate of point b-1
+        m = min(b, self.grid.size) - a
+        out: dict[str, Resampled] = {}
+        for seg, s in self.streams.items():
+            i = self._native(s, float(g[0]), float(g[-1]))
+            if i.stop - i.start < 2 or g.size < 2:
+                nan = np.full((m, 3), np.nan)
+                out[seg] = Resampled(
+                    t=g[:m],
+                    gyr=nan,
+                    acc=nan.copy(),
+                    mag=None,
+                    quat=np.full((m, 4), np.nan),
+                    valid=np.zeros(m, bool),
+                )
+                continue
+            r = resample_imu(
+                s.time_s[i],
+                np.asarray(s.gyr[i]),
+                g,
+                acc=np.asarray(s.acc[i]),
+                max_gap_samples=self.max_gap_samples,
+                period_s=1.0 / s.rate_hz,
+            )
+            out[seg] = Resampled(
+                t=r.t[:m],
+                gyr=r.gyr[:m],
+                acc=r.acc[:m],
+                mag=None,
+                quat=r.quat[:m],
+                valid=r.valid[:m],
+            )
+        return out

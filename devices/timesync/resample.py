@@ -25,7 +25,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-__all__ = ["Resampled", "integrate_gyro", "resample_devices", "resample_imu", "uniform_grid"]
+__all__ = [
+    "Resampled",
+    "grid_usable",
+    "integrate_gyro",
+    "resample_devices",
+    "resample_imu",
+    "uniform_grid",
+]
 
 
 @dataclass
@@ -105,6 +112,48 @@ def integrate_gyro(t: np.ndarray, gyr: np.ndarray, gap: np.ndarray | None = None
     return Rotation.from_quat(q).as_quat(scalar_first=True)
 
 
+def _grid_index(
+    t: np.ndarray, g: np.ndarray, gap: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """For grid times ``g`` on native times ``t`` with ``gap`` flags (N − 1): the native
+    interval of each grid point, whether it is the last native sample, whether it is valid,
+    and whether it has a rate (valid, and so are the next grid point and the native run between
+    them; the last grid point takes the rate of the step before it)."""
+    k = np.searchsorted(t, g, side="right") - 1
+    inside = (k >= 0) & (k < t.size - 1)
+    at_end = g == t[-1]
+    kk = np.clip(k, 0, t.size - 2)
+    valid = (inside & ~gap[kk]) | at_end
+    # runs: native intervals between gaps; grid rate only within one run
+    run = np.concatenate(([0], np.cumsum(gap)))[kk]
+    has_rate = np.zeros(g.size, bool)
+    if g.size > 1:
+        ok = valid[:-1] & valid[1:] & (run[:-1] == run[1:])
+        has_rate[:-1] = ok
+        has_rate[-1] = bool(valid[-1] and ok[-1])
+    return kk, at_end, valid, has_rate
+
+
+def grid_usable(
+    t: np.ndarray,
+    grid: np.ndarray,
+    *,
+    max_gap_samples: int = 3,
+    period_s: float | None = None,
+) -> np.ndarray:
+    """The grid points where :func:`resample_imu` of the same native times ``t`` (finite
+    samples) gives finite values of every signal (valid and with a rate), from the times
+    alone: what a trial's gap-free stretches are made of, without resampling it."""
+    t = np.asarray(t, dtype=np.float64)
+    g = np.asarray(grid, dtype=np.float64)
+    if t.size < 2:
+        return np.zeros(g.size, bool)
+    dt = np.diff(t)
+    period = float(period_s) if period_s else float(np.median(dt))
+    _, _, valid, has_rate = _grid_index(t, g, dt > (max_gap_samples + 1.5) * period)
+    return valid & has_rate
+
+
 def resample_imu(
     t: np.ndarray,
     gyr: np.ndarray,
@@ -131,27 +180,18 @@ def resample_imu(
     gap = dt > (max_gap_samples + 1.5) * period
     q = integrate_gyro(t, gyr, gap)
 
-    k = np.searchsorted(t, g, side="right") - 1
-    inside = (k >= 0) & (k < t.size - 1)
-    at_end = g == t[-1]
-    kk = np.clip(k, 0, t.size - 2)
-    valid = (inside & ~gap[kk]) | at_end
+    kk, at_end, valid, has_rate = _grid_index(t, g, gap)
     tau = np.where(at_end, 1.0, (g - t[kk]) / dt[kk])
     rv = gyr[kk] * (dt[kk] * tau)[:, None]
     qg = Rotation.from_quat(q[kk], scalar_first=True) * Rotation.from_rotvec(rv)
     quat = qg.as_quat(scalar_first=True)
-    # runs: native intervals between gaps; grid rate only within one run
-    run = np.concatenate(([0], np.cumsum(gap)))[kk] + np.where(at_end, 0, 0)
     m = g.size
     w = np.full((m, 3), np.nan)
     if m > 1:
         step = np.diff(g)
         rel = qg[:-1].inv() * qg[1:]
         rate = rel.as_rotvec() / step[:, None]
-        ok = valid[:-1] & valid[1:] & (run[:-1] == run[1:])
-        w[:-1][ok] = rate[ok]
-        if valid[-1] and ok[-1]:
-            w[-1] = rate[-1]
+        w[has_rate] = np.concatenate([rate, rate[-1:]])[has_rate]
     quat[~valid] = np.nan
 
     def lin(x: np.ndarray | None) -> np.ndarray | None:

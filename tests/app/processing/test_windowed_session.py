@@ -44,10 +44,16 @@ def test_process_in_windows_agrees_with_one_piece(session, monkeypatch):
     assert adl.figures["constrained_fraction"] > 0.99
     manifest = json.loads((session / "processed" / "manifest.json").read_text())
     assert manifest["files"]  # complete: every file listed with its checksum
+    assert adl.constrained.quats["upper_arm"].dtype == np.float64  # the file keeps float64
+    held = process_session(session, ProcessOptions(refine=False))
+    q = next(t for t in held.trials if t.name == "adl").constrained.quats["upper_arm"]
+    assert q.dtype == np.float32  # in memory, a trial estimated in windows is float32
+    assert np.array_equal(q.astype(float), adl.constrained.quats["upper_arm"], equal_nan=True)
     monkeypatch.setattr(windowed, "WINDOW_S", 1e9)
     one = process_session(session, ProcessOptions(refine=False))
     ref = next(t for t in one.trials if t.name == "adl")
     assert "estimation_windows" not in ref.figures
+    assert ref.constrained.quats["upper_arm"].dtype == np.float64
     e_w, e_1 = ps.exposure["adl"]["trial"], one.exposure["adl"]["trial"]
     # flexion 1°: each window's bank starts again from the prior of the carrying angle, and in
     # the hanging rests (the 10th percentile) the relative heading is not observable, so a window

@@ -263,3 +263,20 @@ def test_stamps_that_do_not_fit_fall_back_to_the_markers(wired):
     assert trigger_device_times(other.devices["forearm"], device_sync(fa)).size == 0
     report = compute_session_sync(other)
     assert report["errors"] == {} and report["devices"]["forearm"]["method"] == "markers"
+
+
+@pytest.mark.realtime  # the wired simulators over ptys
+def test_streamed_decode_aligns_alike(wired):
+    """``load_streams`` in bounded memory (app.session.streamed: compact frames, the hardware
+    alignment on them) gives the streams and reports of the whole decode."""
+    from app.session.timeline import load_session_meta, load_streams
+
+    session, _ = wired
+    meta = load_session_meta(session.path)
+    a = load_streams(meta, ("upper", "forearm"))
+    b = load_streams(meta, ("upper", "forearm"), streamed=False)
+    assert b["forearm"].sync.method == "trigger"
+    for seg in ("upper", "forearm"):
+        assert np.array_equal(a[seg].time_s, b[seg].time_s), seg
+        assert np.array_equal(np.asarray(a[seg].gyr), b[seg].gyr), seg
+        assert a[seg].sync == b[seg].sync and a[seg].warnings == b[seg].warnings, seg
