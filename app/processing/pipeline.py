@@ -856,6 +856,7 @@ def process_session(
         )
         grid = tg.grid
         runs = _runs(tg.usable(), max(2, round(MIN_RUN_S * rate)))
+        give_back_memory()  # what calibrating left in the heap, before the trial's arrays
         if grid.size < 2:
             raise UserError(
                 f"trial {t['name']!r} of {meta.folder} has fewer than two samples at {rate:g} Hz "

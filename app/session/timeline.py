@@ -379,19 +379,25 @@ class TrialGrid:
         b = int(np.searchsorted(s.time_s, t1 + margin, side="right"))
         return slice(a, b)
 
-    def usable(self, block: int = 1 << 20) -> np.ndarray:
-        """(N,) bool: every device has finite resampled values at the grid point."""
-        ok = np.ones(self.grid.size, bool)
-        if self.grid.size < 2:
-            return ok & False
-        for s in self.streams.values():
-            i = self._native(s, float(self.grid[0]), float(self.grid[-1]))
-            ok &= grid_usable(
-                s.time_s[i],
-                self.grid,
-                max_gap_samples=self.max_gap_samples,
-                period_s=1.0 / s.rate_hz,
-            )
+    def usable(self, block: int = 1 << 18) -> np.ndarray:
+        """(N,) bool: every device has finite resampled values at the grid point (``block``
+        grid points at a time, each with the one after it, as ``samples`` does)."""
+        n = self.grid.size
+        ok = np.zeros(n, bool)
+        if n < 2:
+            return ok
+        ok[:] = True
+        for a in range(0, n, block):
+            # one point before (the last point's rate is the step into it) and one after
+            g0 = max(0, a - 1)
+            g = self.grid[g0 : min(a + block + 1, n)]
+            m = min(a + block, n) - a
+            for s in self.streams.values():
+                i = self._native(s, float(g[0]), float(g[-1]))
+                part = grid_usable(
+                    s.time_s[i], g, max_gap_samples=self.max_gap_samples, period_s=1.0 / s.rate_hz
+                )
+                ok[a : a + m] &= part[a - g0 : a - g0 + m]
         return ok
 
     def samples(self, a: int, b: int) -> dict[str, Resampled]:

@@ -430,7 +430,10 @@ def test_constrained_estimate_is_nan_until_the_constraint_takes_hold(offline):
     }
     runs = [(0, n_move), (n_move, n_move + n_still)]
     opt = ProcessOptions(method="joint", offline=offline)
-    con, free, held = _estimate_trial(acc, gyr, runs, n_move + n_still, 100.0, cals, "right", opt)
+    def source(a, b):
+        return acc["upper"][a:b], gyr["upper"][a:b], acc["forearm"][a:b], gyr["forearm"][a:b]
+
+    con, free, held = _estimate_trial(source, runs, n_move + n_still, 100.0, cals, "right", opt)
     ref = estimate_arm(sim.upper.acc, sim.upper.gyr, sim.fore.acc, sim.fore.gyr, 100.0,
                        upper_rotation=sim.upper.rotation, fore_rotation=sim.fore.rotation,
                        method="joint", offline=offline)  # fmt: skip

@@ -127,6 +127,25 @@ def test_grid_usable_is_where_resampling_gives_values():
     assert np.array_equal(got, expect) and 0.9 < got.mean() < 1.0
 
 
+@pytest.mark.parametrize("block", [1, 2, 7, 1000, 1 << 18])
+def test_usable_points_found_block_by_block(block):
+    """TrialGrid.usable a block at a time equals grid_usable over the whole grid, also with a
+    block of one point at the end (whose rate is the step into it)."""
+    from app.session.timeline import DeviceStream
+
+    rng = np.random.default_rng(3)
+    t = np.cumsum(np.full(5000, 0.01) + rng.normal(0, 3e-4, 5000))
+    drop = np.zeros(t.size, bool)
+    for start, length in ((400, 2), (999, 5), (2000, 40)):
+        drop[start : start + length] = True
+    t = t[~drop]
+    s = DeviceStream("upper", "u", 100.0, t, None, None, None, None)
+    for end in (t[-1], t[-1] - 0.005, t[-1] + 0.3):
+        tg = TrialGrid({"upper": s}, t[0] - 0.2, end, 100.0)
+        whole = grid_usable(t, tg.grid, max_gap_samples=3, period_s=0.01)
+        assert np.array_equal(tg.usable(block), whole), end
+
+
 def test_other_raw_formats_are_decoded_whole():
     meta = {"devices": [{"segment": "upper", "files": {"mtb": "u.mtb", "times": "u.times"}},
                         {"segment": "forearm", "raw_format": "hid-reports",
