@@ -430,6 +430,7 @@ def test_constrained_estimate_is_nan_until_the_constraint_takes_hold(offline):
     }
     runs = [(0, n_move), (n_move, n_move + n_still)]
     opt = ProcessOptions(method="joint", offline=offline)
+
     def source(a, b):
         return acc["upper"][a:b], gyr["upper"][a:b], acc["forearm"][a:b], gyr["forearm"][a:b]
 
