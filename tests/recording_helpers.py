@@ -141,3 +141,14 @@ def calibrate_sim(*args: str, timeout: float = 300) -> subprocess.CompletedProce
     """``armtrack calibrate --sim --yes ARGS...`` in a subprocess (simulated devices on ptys, the
     simulated subject), stdin closed as in a script."""
     return run_cli("calibrate", "--sim", "--yes", *args, timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+def simulate_session(out: Path, hours: float, seed: int, task: str = "adl") -> Path:
+    """``armtrack simulate --task TASK --hours H --seed S`` into ``out`` (in-process, as a user
+    runs it); returns the session folder."""
+    from app.cli import main
+
+    argv = ["simulate", "--task", task, "--hours", str(hours), "--out", str(out), "--quiet",
+            "--seed", str(seed)]  # fmt: skip
+    assert main(argv) == 0
+    return next(p for p in Path(out).iterdir() if (p / "session.json").is_file())

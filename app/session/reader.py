@@ -415,15 +415,9 @@ def _load_imported(folder: Path, d: dict[str, Any]) -> DeviceData:
     return DeviceData(seg, d, decoded, samples, receive_s, ends, reads, [])
 
 
-def load_session(path: str | Path) -> Session:
-    """Open a session folder and decode every device (raises ``UserError`` for a folder that
-    is not a session; damage inside a session gives ``warnings``). All its times are session
-    seconds (see the module docstring)."""
-    path = session_folder(path)
-    meta = read_session_json(path)
-    t0 = int(meta.get("t0_mono_ns", 0))
-    scale = _time_scale(meta, path / "session.json")
-    trials = [
+def session_trials(meta: dict[str, Any]) -> list[TrialInfo]:
+    """The trials of a ``session.json`` (in its order)."""
+    return [
         TrialInfo(
             str(t["name"]),
             float(t["start_s"]),
@@ -432,6 +426,17 @@ def load_session(path: str | Path) -> Session:
         )
         for t in meta.get("trials", [])
     ]
+
+
+def load_session(path: str | Path) -> Session:
+    """Open a session folder and decode every device (raises ``UserError`` for a folder that
+    is not a session; damage inside a session gives ``warnings``). All its times are session
+    seconds (see the module docstring)."""
+    path = session_folder(path)
+    meta = read_session_json(path)
+    t0 = int(meta.get("t0_mono_ns", 0))
+    scale = _time_scale(meta, path / "session.json")
+    trials = session_trials(meta)
     warnings: list[str] = []
     if not meta.get("complete"):
         why = meta.get("end_reason") or "session.json records no end"

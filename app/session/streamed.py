@@ -44,10 +44,11 @@ from app.errors import UserError
 from app.session.reader import (
     DeviceData,
     Session,
-    TrialInfo,
+    _time_scale,
     frame_ends,
     receive_records,
     receive_seconds,
+    session_trials,
 )
 from app.session.session_json import read_session_json
 from devices.timesync.hwsync import SYNC_IN_MARKER, SYNC_OUT_MARKER
@@ -321,19 +322,9 @@ def scan_session(folder: Path, segments: tuple[str, ...]) -> ScannedSession | No
     meta = read_session_json(folder)
     if not can_stream(meta, segments):
         return None
-    from app.session.reader import _time_scale
-
     t0 = int(meta.get("t0_mono_ns", 0))
     scale = _time_scale(meta, folder / "session.json")
-    trials = [
-        TrialInfo(
-            str(t["name"]),
-            float(t["start_s"]),
-            None if t.get("end_s") is None else float(t["end_s"]),
-        )
-        for t in meta.get("trials", [])
-    ]
-    session = Session(folder, meta, trials, {}, [])
+    session = Session(folder, meta, session_trials(meta), {}, [])
     out = ScannedSession(session, {}, {})
     cache: dict[str, Any] = {}
     wanted_logs = {d["files"]["mtb"] for d in meta["devices"] if d["segment"] in segments}

@@ -12,19 +12,16 @@ import json
 import numpy as np
 import pytest
 
-from app.cli import main
 from app.processing import windowed
 from app.processing.pipeline import ProcessOptions, process_session, run_process
 from app.processing.results import read_results
 from app.progress import Progress
+from tests.recording_helpers import simulate_session
 
 
 @pytest.fixture(scope="module")
 def session(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sim")
-    assert main(["simulate", "--task", "adl", "--hours", "0.1", "--out", str(out), "--quiet",
-                 "--seed", "5"]) == 0  # fmt: skip
-    return next(p for p in out.iterdir() if (p / "session.json").is_file())
+    return simulate_session(tmp_path_factory.mktemp("sim"), 0.1, 5)
 
 
 def test_process_in_windows_agrees_with_one_piece(session, monkeypatch):

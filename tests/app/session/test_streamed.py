@@ -10,21 +10,18 @@ import shutil
 import numpy as np
 import pytest
 
-from app.cli import main
 from app.errors import UserError
 from app.session import streamed
 from app.session.timeline import TrialGrid, grid_signals, load_session_meta, load_streams
 from devices.timesync.resample import grid_usable, resample_imu
+from tests.recording_helpers import simulate_session
 
 SEGS = ("upper", "forearm")
 
 
 @pytest.fixture(scope="module")
 def session(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sim")
-    assert main(["simulate", "--task", "adl", "--hours", "0.04", "--out", str(out), "--quiet",
-                 "--seed", "3"]) == 0  # fmt: skip
-    return next(p for p in out.iterdir() if (p / "session.json").is_file())
+    return simulate_session(tmp_path_factory.mktemp("sim"), 0.04, 3)
 
 
 def _both(folder):
