@@ -15,9 +15,9 @@ gives the same ``DeviceStream``s, the same clock models and the same sync report
    compact frames, exactly as on a whole decode (the ``DeviceData`` here hold only inertial
    frames, their index given as ``inertial``, and no ``frame_end`` or read log);
 3. **rows**: each ``DeviceStream`` holds its host times and, per sample, its frame's byte
-   offset; ``acc``, ``gyr``, ``mag`` (and ``quat``) are :class:`FrameColumn` objects that decode
-   again, from the mapped file, the frames of the rows asked for (a calibration trial, an
-   estimation window, a block of the results being written), never the whole stream at once.
+   offset; ``acc``, ``gyr``, ``mag`` (and ``quat``) are :class:`FrameColumn` objects that read
+   and decode again the frames of the rows asked for (a calibration trial, an estimation
+   window, a block of the results being written), never the whole stream at once.
 
 So what stays in memory per sample is its host time and offset (16 bytes per device) plus, while
 the clocks are fitted, the compact frames (~60 bytes). Other raw formats (HID reports, XDF,
@@ -33,6 +33,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import mmap
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -344,21 +345,30 @@ def scan_session(folder: Path, segments: tuple[str, ...]) -> ScannedSession | No
 
 class FrameSource:
     """A device's acc, gyr, mag and quat for its stream's rows, decoded again on demand from
-    the memory-mapped ``.mtb``: row i is the frame at byte ``offsets[i]`` of bus id ``bid``.
+    the ``.mtb``: row i is the frame at byte ``offsets[i]`` of bus id ``bid``.
 
-    ``rows(a, b)`` decodes the bytes from the first to the last of those frames (a fresh
-    ``devices.xbus.decode_bytes``: MTData2 frames describe themselves), keeps the last range
-    asked for (acc and gyr of one range decode once), and gives the mapped pages back."""
+    ``rows(a, b)`` reads the bytes from the first to the last of those frames (``os.pread``:
+    they pass through the page cache, not this process's memory, and a file cut meanwhile is
+    an error, not a fault on a mapped page), decodes them (a fresh ``devices.xbus.decode_bytes``:
+    MTData2 frames describe themselves) and keeps the last range asked for (acc and gyr of one
+    range decode once)."""
+
+    #: the longest Xbus frame: extended length 0xFFFF + header and checksum
+    MAX_FRAME = 0xFFFF + 7
 
     def __init__(self, path: Path, bid: int, offsets: np.ndarray) -> None:
         self.path = Path(path)
         self.bid = bid
         self.offsets = offsets
-        self._mm: mmap.mmap | None = None
         self._last: tuple[int, int, dict[str, np.ndarray]] | None = None
 
     def __len__(self) -> int:
         return int(self.offsets.size)
+
+    def _changed(self, why: str) -> UserError:
+        return UserError(
+            f"{self.path} changed while it was processed ({why}): process the session again"
+        )
 
     def rows(self, a: int, b: int) -> dict[str, np.ndarray]:
         """``{"acc", "gyr", "mag", "quat"}`` of rows a..b-1 (float64, (b - a, 3) / (b - a, 4))."""
@@ -374,27 +384,27 @@ class FrameSource:
                 "mag": np.zeros((0, 3)),
                 "quat": np.zeros((0, 4)),
             }
-        if self._mm is None:
-            try:
-                self._mm = _map(self.path)
-            except OSError as exc:
-                raise UserError(f"{self.path}: cannot be read again ({exc})") from None
-        if self._mm is None:
-            raise UserError(f"{self.path} changed while it was processed (it is empty now)")
-        arr = np.frombuffer(self._mm, dtype=np.uint8)
         lo, hi = int(off.min()), int(off.max())
-        end = int(frame_ends(arr, np.array([hi]))[0])
-        s = decode_bytes(arr[lo:end], log_file=True).devices.get(self.bid)
+        try:
+            with open(self.path, "rb") as fh:
+                size = os.fstat(fh.fileno()).st_size
+                data = os.pread(fh.fileno(), max(0, min(size, hi + self.MAX_FRAME) - lo), lo)
+        except OSError as exc:
+            raise UserError(f"{self.path}: cannot be read again ({exc})") from None
+        arr = np.frombuffer(data, dtype=np.uint8)
+        end = int(frame_ends(arr, np.array([hi - lo]))[0]) if arr.size > hi - lo + 5 else -1
+        if end < 0 or end > arr.size:
+            raise self._changed(f"it is shorter than the {hi + 6} bytes the first pass read")
+        s = decode_bytes(arr[:end], log_file=True).devices.get(self.bid)
         want = off - lo
-        pos = np.searchsorted(s.offset, want) if s is not None else want
-        if s is None or not np.array_equal(s.offset[np.minimum(pos, len(s) - 1)], want):
-            raise UserError(
-                f"{self.path} changed while it was processed (frames are not where the first "
-                "pass found them): process the session again"
-            )
+        pos = np.searchsorted(s.offset, want) if s is not None and len(s) else want
+        if (
+            s is None
+            or not len(s)
+            or not np.array_equal(s.offset[np.minimum(pos, len(s) - 1)], want)
+        ):
+            raise self._changed("frames are not where the first pass found them")
         cols = {"acc": s.acc[pos], "gyr": s.gyr[pos], "mag": s.mag[pos], "quat": s.quat[pos]}
-        del arr, s
-        _drop_pages(self._mm, lo, end - lo)
         self._last = (a, b, cols)
         return cols
 

@@ -149,3 +149,19 @@ def test_other_raw_formats_are_decoded_whole():
                          "files": {"mtb": "f.hid", "times": "f.times"}}]}  # fmt: skip
     assert streamed.can_stream(meta, ("upper",))
     assert not streamed.can_stream(meta, SEGS)
+
+
+def test_results_not_written_when_the_raw_log_changed_meanwhile(session, tmp_path):
+    """The task's signals are read from the raw log while the results are written: a log that
+    changed by then is one line, and no results folder (complete-looking or temporary) is left."""
+    from app.processing.pipeline import ProcessOptions, process_session
+    from app.processing.results import write_results
+
+    folder = tmp_path / session.name
+    shutil.copytree(session, folder)
+    ps = process_session(folder, ProcessOptions(refine=False))
+    mtb = folder / "forearm.mtb"
+    mtb.write_bytes(mtb.read_bytes()[: mtb.stat().st_size // 2])
+    with pytest.raises(UserError, match="changed while it was processed"):
+        write_results(folder, ps)
+    assert sorted(p.name for p in folder.iterdir() if "processed" in p.name) == []
