@@ -579,11 +579,15 @@ def _estimate_trial(
         for a, b in runs
     ]
     dtype = np.float32 if any(windows) else np.float64
-    est = {"free": _TrialArrays.nan(n, dtype), "constrained": _TrialArrays.nan(n, dtype)}
+    # the free estimate's arrays are made once the first constrained estimate is done: the
+    # constrained windows (the larger filter) run beside half of the trial's arrays only
+    est = {"constrained": _TrialArrays.nan(n, dtype)}
     held: list[int] = []
     for (a, b), in_windows in zip(runs, windows, strict=True):
         out = {}
-        for variant, std in (("free", None), ("constrained", opt.adduction_std_deg)):
+        for variant, std in (("constrained", opt.adduction_std_deg), ("free", None)):
+            if variant not in est:
+                est[variant] = _TrialArrays.nan(n, dtype)
             e = est[variant]
             out[variant] = estimate_stretch(
                 lambda i, j, a=a: source(a + i, a + j),

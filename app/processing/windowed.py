@@ -45,6 +45,7 @@ from scipy.spatial.transform import Rotation
 
 import core
 from app.processing.results import heading_correction_deg
+from app.session.streamed import give_back_memory
 from core import kinematics
 
 __all__ = [
@@ -191,6 +192,8 @@ def estimate_stretch(
         if k == 0:
             qu[w0:w1], qf[w0:w1] = cu, cf
             prev_w1 = w1
+            del r, cu, cf
+            give_back_memory()
             continue
         if ok and constrained and r.committed_index >= 0:
             # the seam moves later (at most to SEAM_FUTURE_S before the previous window's end)
@@ -221,6 +224,7 @@ def estimate_stretch(
         qf[s0:s1] = _blend(bf, cf[bl], wgt)
         qu[s1:w1], qf[s1:w1] = cu[s1 - w0 :], cf[s1 - w0 :]
         del r, cu, cf
+        give_back_memory()  # the filter's freed arrays, before the next window's
     elbow = add = None
     if out is None:
         elbow, add = np.full((n, 3), np.nan), np.full(n, np.nan)
