@@ -64,9 +64,17 @@ def test_corruption_drops_stall_disconnect(tmp_path, capsys):
 def _start_recorder(out, *extra, preexec_fn=None):
     cmd = [sys.executable, "-m", "app", "record", "--sim", "--out", str(out), "--rate", "1000",
            "--sim-motion", "still", *extra]  # fmt: skip
+
+    def child_setup() -> None:
+        # Ctrl-C must reach the child whatever this process was started with (a runner started in
+        # the background, or after a library that ignores SIGINT, hands an ignored SIGINT down)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        if preexec_fn is not None:
+            preexec_fn()
+
     return subprocess.Popen(
         cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        preexec_fn=preexec_fn,
+        preexec_fn=child_setup,
     )  # fmt: skip
 
 

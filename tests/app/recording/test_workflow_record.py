@@ -51,6 +51,12 @@ def test_record_prints_a_summary_and_the_next_command(tmp_path, capsys):
     assert "not recorded" not in err
 
 
+def _default_sigint() -> None:
+    # the child must take Ctrl-C whatever this process was started with (a test runner started
+    # in the background, or after a library that ignores SIGINT, hands an ignored SIGINT down)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _popen(*args: str, **kw) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "app", *args],
@@ -58,6 +64,7 @@ def _popen(*args: str, **kw) -> subprocess.Popen:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=_default_sigint,
         **kw,
     )
 
