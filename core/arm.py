@@ -24,7 +24,7 @@ from core.constraint import (
     run_chunk,
 )
 from core.errors import InputError
-from core.kinematics import elbow_angles_deg
+from core.kinematics import check_side, elbow_angles_deg
 from core.orientation import FilterParams, check_imu, check_params
 
 __all__ = ["ArmResult", "estimate_arm", "to_segment_frame"]
@@ -135,8 +135,7 @@ def estimate_arm(
         ``ArmResult`` (.upper_quat, .fore_quat (N, 4) segment -> global, .adduction_deg (N,),
         .elbow_deg (N, 3) and more).
     """
-    if not isinstance(side, str) or side not in ("right", "left"):
-        raise InputError(f"side: expected 'right' or 'left', got {side!r}")
+    check_side(side)
     ua, ug, rate = check_imu(upper_acc, upper_gyr, rate_hz, "upper arm")
     fa, fg, _ = check_imu(fore_acc, fore_gyr, rate_hz, "forearm")
     if ua.shape[0] != fa.shape[0]:

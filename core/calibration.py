@@ -58,6 +58,7 @@ from core.calib_motion import (
     still_phases,
 )
 from core.errors import CalibrationError, InputError
+from core.kinematics import check_side
 
 __all__ = [
     "LIMITS",
@@ -145,8 +146,7 @@ def orthogonalise(y: np.ndarray, z_minus: np.ndarray) -> np.ndarray:
 
 
 def _side_sign(side: str) -> float:
-    if side not in ("right", "left"):
-        raise InputError(f"side: expected 'right' or 'left', got {side!r}")
+    check_side(side)
     return 1.0 if side == "right" else -1.0
 
 

@@ -52,6 +52,7 @@ import numpy as np
 from core import _kernels as kern
 from core.errors import InputError
 from core.heading_bank import HeadingBank, turn_forearm
+from core.kinematics import check_side
 from core.orientation import (
     DEFAULT_PARAMS,
     FilterParams,
@@ -339,8 +340,7 @@ class ArmFilter:
         params: ArmParams | None = None,
         side: str = "right",
     ) -> None:
-        if side not in ("right", "left"):
-            raise InputError(f"side: expected 'right' or 'left', got {side!r}")
+        check_side(side)
         self.rate_hz = float(rate_hz)
         self.side = side
         self.params = check_params(params, ArmParams) or ArmParams()

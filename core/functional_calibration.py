@@ -30,6 +30,7 @@ import numpy as np
 
 from core.errors import InputError
 from core.joint_axes import AxisFit, JointTrial, fit_elbow_axes
+from core.kinematics import check_side
 from core.orientation import estimate_orientation
 
 __all__ = [
@@ -304,8 +305,7 @@ def refine_calibration(
         The long axis y_U and the forearm's twist about y_F are not observable from elbow motion
         and are kept.
     """
-    if side not in ("right", "left"):
-        raise InputError(f"side: expected 'right' or 'left', got {side!r}")
+    check_side(side)
     ru = _check_rot(upper_rotation, "upper_rotation")
     rf = _check_rot(fore_rotation, "fore_rotation")
     lists = [_as_list(a) for a in (upper_acc, upper_gyr, fore_acc, fore_gyr)]

@@ -70,14 +70,15 @@ def _as_quat_array(q: np.ndarray, name: str) -> tuple[np.ndarray, bool]:
     return arr / norm[:, None], single
 
 
-def _check_side(side: str) -> None:
+def check_side(side: str) -> None:
+    """Raise ``InputError`` unless ``side`` is "right" or "left" (the one check of core)."""
     if side not in ("right", "left"):
         raise InputError(f"side: expected 'right' or 'left', got {side!r}")
 
 
 def _relative_matrix(q_upper, q_fore, side: str) -> tuple[np.ndarray, bool]:
     """Forearm frame in upper-arm coordinates (N, 3, 3), mirrored onto a right arm if left."""
-    _check_side(side)
+    check_side(side)
     qu, single_u = _as_quat_array(q_upper, "q_upper")
     qf, single_f = _as_quat_array(q_fore, "q_fore")
     if qu.shape[0] != qf.shape[0]:
